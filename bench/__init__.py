@@ -1,0 +1,1 @@
+"""Benchmarks (``aramis bench NAME``): each prints comparison lines, not part of the tests."""

@@ -1,0 +1,101 @@
+"""The ``aramis`` command line.
+
+``aramis up``                 start the whole system (embedded default)
+``aramis bench NAME``         run a benchmark from ``bench/`` and print its lines
+``aramis cell show [CELL]``   validate a cell configuration and print it as JSON
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import json
+import logging
+import sys
+from collections.abc import Sequence
+from pathlib import Path
+
+from shared.errors import AramisError
+
+REPO_ROOT = Path(__file__).resolve().parents[1]
+
+
+def _cmd_up(args: argparse.Namespace) -> int:
+    from services.launcher import up
+    from shared.config import ServiceSettings
+
+    overrides: dict[str, object] = {}
+    if args.data_dir is not None:
+        overrides["data_dir"] = args.data_dir
+    if args.cell is not None:
+        overrides["cell"] = args.cell
+    settings = ServiceSettings(**overrides)  # type: ignore[arg-type]
+    extra_env = {}
+    if args.port is not None:
+        extra_env["ARAMIS_FRONTEND_PORT"] = str(args.port)
+    if args.host is not None:
+        extra_env["ARAMIS_FRONTEND_HOST"] = args.host
+    logging.basicConfig(level=settings.log_level, format="%(asctime)s %(name)s %(levelname)s %(message)s")
+    return up(settings, extra_env=extra_env)
+
+
+def _bench_names() -> list[str]:
+    return sorted(p.stem for p in (REPO_ROOT / "bench").glob("*.py") if not p.stem.startswith("_"))
+
+
+def _cmd_bench(args: argparse.Namespace) -> int:
+    names = _bench_names()
+    if args.name not in names:
+        print(f"unknown benchmark {args.name!r}; available: {', '.join(names)}", file=sys.stderr)
+        return 2
+    # bench/ is part of the repository, not of the installed distribution.
+    sys.path.insert(0, str(REPO_ROOT))
+    module = importlib.import_module(f"bench.{args.name}")
+    result: int = module.main(args.args)
+    return result
+
+
+def _cmd_cell(args: argparse.Namespace) -> int:
+    from shared.cell import load_cell
+
+    cell = load_cell(args.cell)
+    print(json.dumps(cell.model_dump(mode="json"), indent=2))
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="aramis", description="ARAMIS surgical robotics research platform")
+    sub = parser.add_subparsers(dest="command", required=True)
+
+    p_up = sub.add_parser("up", help="start the whole system (bus, services, web UI)")
+    p_up.add_argument("--data-dir", type=Path, default=None, help="data directory (default: ARAMIS_DATA_DIR)")
+    p_up.add_argument("--cell", default=None, help="built-in cell name or cell TOML file")
+    p_up.add_argument("--host", default=None, help="web UI address (default 127.0.0.1)")
+    p_up.add_argument("--port", type=int, default=None, help="web UI port (default 8080)")
+    p_up.set_defaults(func=_cmd_up)
+
+    p_bench = sub.add_parser("bench", help="run a benchmark and print its result lines")
+    p_bench.add_argument("name", help="benchmark name (a module in bench/)")
+    p_bench.add_argument("args", nargs=argparse.REMAINDER, help="arguments for the benchmark")
+    p_bench.set_defaults(func=_cmd_bench)
+
+    p_cell = sub.add_parser("cell", help="cell configurations")
+    cell_sub = p_cell.add_subparsers(dest="cell_command", required=True)
+    p_show = cell_sub.add_parser("show", help="validate a cell configuration and print it as JSON")
+    p_show.add_argument("cell", nargs="?", default="aramis", help="built-in cell name or TOML file")
+    p_show.set_defaults(func=_cmd_cell)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        code: int = args.func(args)
+    except AramisError as exc:
+        print(f"error: {exc.message}", file=sys.stderr)
+        return 2
+    return code
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,66 @@
+"""Frontend app factory and lifespan (see the package docstring)."""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import logging
+from collections.abc import AsyncIterator
+from contextlib import asynccontextmanager
+
+import uvicorn
+from fastapi import FastAPI
+from fastapi.staticfiles import StaticFiles
+
+from services.frontend import api, ws
+from services.frontend.settings import FrontendSettings
+from services.http import install_error_handlers
+from shared import topics
+from shared.bus import open_bus
+from shared.cell import load_cell
+from shared.health import HealthBoard, publish_heartbeats
+from shared.schemas.health import ServiceHealth
+
+SERVICE = "frontend"
+log = logging.getLogger(__name__)
+
+
+def create_app(settings: FrontendSettings | None = None) -> FastAPI:
+    @asynccontextmanager
+    async def lifespan(app: FastAPI) -> AsyncIterator[None]:
+        cfg = settings or FrontendSettings()
+        cfg.ensure_dirs()
+        app.state.settings = cfg
+        app.state.cell = load_cell(cfg.cell)
+        board = HealthBoard()
+        app.state.health = board
+        async with open_bus(cfg, name=SERVICE) as bus:
+            app.state.bus = bus
+            await bus.subscribe_model(topics.HEALTH_ALL, ServiceHealth, board.handle)
+            beats = asyncio.create_task(publish_heartbeats(bus, SERVICE))
+            try:
+                yield
+            finally:
+                beats.cancel()
+                with contextlib.suppress(asyncio.CancelledError):
+                    await beats
+
+    app = FastAPI(title="ARAMIS", version="0.1.0", lifespan=lifespan)
+    install_error_handlers(app)
+    app.include_router(api.router)
+    app.include_router(ws.router)
+    web_dir = (settings or FrontendSettings()).frontend_web_dir
+    if web_dir.is_dir():
+        app.mount("/", StaticFiles(directory=web_dir, html=True), name="web")
+    return app
+
+
+def main() -> None:
+    settings = FrontendSettings()
+    logging.basicConfig(level=settings.log_level, format="%(asctime)s %(name)s %(levelname)s %(message)s")
+    uvicorn.run(
+        create_app(settings),
+        host=settings.frontend_host,
+        port=settings.frontend_port,
+        log_level=settings.log_level.lower(),
+    )

@@ -1,0 +1,359 @@
+"""Cell configuration: which arms, instruments, ports and masters a cell has.
+
+A cell is described in a TOML file (the built-in ones are ``shared/cells/*.toml``:
+``aramis``, the four ceiling-mounted MELFA RV-6SL arms of thesis 2.3, and
+``endopar``, the two floor-mounted KUKA KR6/2 arms and the camera arm of
+thesis 2.2) and validated here; every error names the field it is about
+(``arms[2].instrument.shaft_length: ...``).
+
+Units are SI. Because people write these files, any angle field may instead be
+given in degrees with a ``_deg`` suffix (``joint_limits_deg``,
+``euler_zyx_deg``); it is converted on load, and giving both forms is an
+error. Poses are in the basis frame 0 (thesis 3.3.3: Coin orientation, y up,
+origin at the bottom of the operating table). A robot's ``mount`` is the pose
+of its Coin-oriented mount frame R' (thesis A.1), so an upright floor robot has
+the identity orientation and a ceiling robot is turned 180 degrees about x.
+"""
+
+from __future__ import annotations
+
+import math
+import tomllib
+from collections.abc import Mapping
+from dataclasses import replace
+from functools import cached_property
+from pathlib import Path
+from typing import Annotated, Any, ClassVar, Literal, Self
+
+import numpy as np
+from pydantic import (
+    AfterValidator,
+    BaseModel,
+    ConfigDict,
+    Field,
+    ValidationError,
+    field_validator,
+    model_validator,
+)
+
+from shared.errors import ConfigError, NotFound
+from shared.kinematics.calibration import base_from_mount
+from shared.kinematics.chain import ArmKinematics
+from shared.kinematics.phantom import PhantomGeometry
+from shared.kinematics.robots import ROBOT_MODELS, Branch, RobotModel
+from shared.kinematics.transforms import FloatArray, matrix_from_euler_zyx, transform_from
+from shared.kinematics.trocar import InstrumentGeometry
+
+CELLS_DIR = Path(__file__).parent / "cells"
+
+
+def _finite(values: list[float]) -> list[float]:
+    for i, v in enumerate(values):
+        if not math.isfinite(v):
+            raise ValueError(f"element {i} is not finite")
+    return values
+
+
+Vec3 = Annotated[list[float], Field(min_length=3, max_length=3), AfterValidator(_finite)]
+Vec6 = Annotated[list[float], Field(min_length=6, max_length=6), AfterValidator(_finite)]
+Interval = Annotated[list[float], Field(min_length=2, max_length=2), AfterValidator(_finite)]
+Name = Annotated[str, Field(min_length=1, pattern=r"^[A-Za-z0-9_-]+$")]
+
+
+def _degrees_to_radians(value: Any) -> Any:
+    if isinstance(value, list):
+        return [_degrees_to_radians(v) for v in value]
+    if isinstance(value, (int, float)) and not isinstance(value, bool):
+        return math.radians(value)
+    return value
+
+
+class _Model(BaseModel):
+    """Base: no unknown keys, and ``<field>_deg`` accepted for angle fields."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    #: Fields that may be written in degrees as ``<name>_deg``.
+    _angle_fields: ClassVar[frozenset[str]] = frozenset()
+
+    @model_validator(mode="before")
+    @classmethod
+    def _accept_degrees(cls, data: Any) -> Any:
+        if not isinstance(data, Mapping):
+            return data
+        out = dict(data)
+        for key in list(out):
+            if not key.endswith("_deg"):
+                continue
+            base = key[: -len("_deg")]
+            if base not in cls._angle_fields:
+                continue
+            if base in out:
+                raise ValueError(f"give either {base} or {key}, not both")
+            out[base] = _degrees_to_radians(out.pop(key))
+        return out
+
+
+def _ordered(name: str, interval: list[float], *, allow_equal: bool = False) -> None:
+    if interval[0] > interval[1] or (interval[0] == interval[1] and not allow_equal):
+        relation = "<=" if allow_equal else "<"
+        raise ValueError(f"{name} must be [lower, upper] with lower {relation} upper, got {interval}")
+
+
+class MountConfig(_Model):
+    """Pose of a device's mount frame in the basis frame 0."""
+
+    _angle_fields: ClassVar[frozenset[str]] = frozenset({"euler_zyx"})
+
+    position: Vec3 = Field(description="m, basis frame")
+    euler_zyx: Vec3 = Field(default=[0.0, 0.0, 0.0], description="Z-Y-X Euler angles, rad")
+
+    def matrix(self) -> FloatArray:
+        return transform_from(matrix_from_euler_zyx(*self.euler_zyx), np.asarray(self.position))
+
+
+class ControllerConfig(_Model):
+    """Where the arm's controller listens (the simulator or the real machine)."""
+
+    protocol: Literal["melfa-mxt", "kuka-rsi", "staubli-val3"]
+    host: str = "127.0.0.1"
+    port: int = Field(ge=1, le=65535, description="command / data-link port")
+    realtime_port: int | None = Field(default=None, ge=1, le=65535, description="real-time (UDP) port")
+
+
+class InstrumentConfig(_Model):
+    """A minimally invasive instrument on an arm's flange (thesis 3.3.1)."""
+
+    _angle_fields: ClassVar[frozenset[str]] = frozenset({"roll_limits", "wrist_limits", "yaw_limits", "jaw_limits"})
+
+    kind: str = Field(min_length=1, description="e.g. needle_driver, grasper, scissors, endoscope")
+    shaft_length: float = Field(gt=0, description="l: flange to wrist joint L, m")
+    wrist_length: float = Field(ge=0, description="w: wrist joint L to finger pivot V, m")
+    jaw_length: float = Field(default=0.01, ge=0, description="finger length beyond V, m")
+    roll_limits: Interval = Field(default=[-4.5, 4.5])
+    wrist_limits: Interval = Field(default=[-1.57, 1.57])
+    yaw_limits: Interval = Field(default=[-1.57, 1.57])
+    jaw_limits: Interval = Field(default=[0.0, 1.4])
+    min_insertion: float = Field(default=0.0, ge=0)
+    flange_roll_share: float = Field(default=0.0, ge=0.0, le=1.0)
+
+    @model_validator(mode="after")
+    def _limits(self) -> Self:
+        for name in ("roll_limits", "wrist_limits", "yaw_limits", "jaw_limits"):
+            # A rigid instrument (an endoscope) has zero-width wrist, yaw and jaw ranges.
+            _ordered(name, getattr(self, name), allow_equal=True)
+        if self.min_insertion >= self.shaft_length:
+            raise ValueError("min_insertion must be shorter than shaft_length")
+        return self
+
+    def geometry(self) -> InstrumentGeometry:
+        return InstrumentGeometry(
+            shaft_length=self.shaft_length,
+            wrist_length=self.wrist_length,
+            jaw_length=self.jaw_length,
+            roll_limits=(self.roll_limits[0], self.roll_limits[1]),
+            wrist_limits=(self.wrist_limits[0], self.wrist_limits[1]),
+            yaw_limits=(self.yaw_limits[0], self.yaw_limits[1]),
+            jaw_limits=(self.jaw_limits[0], self.jaw_limits[1]),
+            min_insertion=self.min_insertion,
+            flange_roll_share=self.flange_roll_share,
+        )
+
+
+class PortConfig(_Model):
+    """A trocar port: the fixed point every instrument shaft passes (thesis 3.3.4)."""
+
+    name: Name
+    position: Vec3 = Field(description="m, basis frame")
+
+
+class BranchConfig(_Model):
+    shoulder: Literal[-1, 1]
+    elbow: Literal[-1, 1]
+    wrist: Literal[-1, 1]
+
+    def branch(self) -> Branch:
+        return Branch(self.shoulder, self.elbow, self.wrist)
+
+
+class ArmConfig(_Model):
+    """One manipulator: robot model, mount, limits, controller, instrument and port."""
+
+    _angle_fields: ClassVar[frozenset[str]] = frozenset(
+        {"joint_limits", "max_joint_velocity", "max_joint_acceleration", "home"}
+    )
+
+    name: Name
+    model: str = Field(description=f"one of {sorted(ROBOT_MODELS)}")
+    role: Literal["instrument", "camera", "assistant"] = "instrument"
+    mount: MountConfig
+    joint_limits: list[Interval] | None = Field(default=None, description="(6, 2) rad; default: the model's")
+    max_joint_velocity: Vec6 = Field(description="rad/s per joint")
+    max_joint_acceleration: Vec6 = Field(description="rad/s^2 per joint")
+    home: Vec6 | None = Field(default=None, description="joint angles of the home posture, rad")
+    default_branch: BranchConfig | None = None
+    controller: ControllerConfig
+    instrument: InstrumentConfig | None = None
+    port: str | None = Field(default=None, description="name of the port the instrument passes")
+
+    @field_validator("model")
+    @classmethod
+    def _known_model(cls, v: str) -> str:
+        if v not in ROBOT_MODELS:
+            raise ValueError(f"unknown robot model {v!r}; known: {', '.join(sorted(ROBOT_MODELS))}")
+        return v
+
+    @field_validator("joint_limits")
+    @classmethod
+    def _six_limits(cls, v: list[list[float]] | None) -> list[list[float]] | None:
+        if v is None:
+            return v
+        if len(v) != 6:
+            raise ValueError(f"expected 6 [lower, upper] pairs, got {len(v)}")
+        for i, pair in enumerate(v):
+            _ordered(f"J{i + 1}", pair)
+        return v
+
+    @field_validator("max_joint_velocity", "max_joint_acceleration")
+    @classmethod
+    def _positive(cls, v: list[float]) -> list[float]:
+        if any(x <= 0 for x in v):
+            raise ValueError("every entry must be positive")
+        return v
+
+    @model_validator(mode="after")
+    def _instrument_role(self) -> Self:
+        if self.instrument is not None and self.port is None:
+            raise ValueError("an arm with an instrument needs the port it passes")
+        return self
+
+    @cached_property
+    def robot(self) -> RobotModel:
+        """The kinematic model with this arm's limits and default branch."""
+        model = ROBOT_MODELS[self.model]
+        if self.joint_limits is not None:
+            model = model.with_limits(np.asarray(self.joint_limits))
+        if self.default_branch is not None:
+            model = replace(model, default_branch=self.default_branch.branch())
+        return model
+
+    @cached_property
+    def T_0_R(self) -> FloatArray:
+        """Pose of the robot base frame R in the basis frame (thesis A.1)."""
+        return base_from_mount(self.mount.matrix())
+
+
+class MasterConfig(_Model):
+    """A PHANToM master device at the console (thesis 2.4, 2.5)."""
+
+    _angle_fields: ClassVar[frozenset[str]] = frozenset({"joint_limits"})
+
+    name: Name
+    model: Literal["phantom_premium_1_5"] = "phantom_premium_1_5"
+    upside_down: bool = True
+    mount: MountConfig = Field(description="T_0_P: the device frame P in the basis frame")
+    joint_limits: list[Interval] | None = None
+    offset: Vec3 = Field(default=[0.0, 0.0, 0.0], description="instrument starting-point offset, basis frame, m")
+    scale: float = Field(default=1.0, gt=0, description="motion scale from stylus to instrument")
+    max_force: float = Field(default=8.5, gt=0, description="N (thesis 2.5)")
+
+    @cached_property
+    def geometry(self) -> PhantomGeometry:
+        if self.joint_limits is None:
+            return PhantomGeometry(upside_down=self.upside_down)
+        return PhantomGeometry(upside_down=self.upside_down, joint_limits=np.asarray(self.joint_limits))
+
+
+class CellConfig(_Model):
+    """A whole cell. Names are unique; every reference resolves."""
+
+    name: Name
+    description: str = ""
+    ports: list[PortConfig] = Field(default_factory=list)
+    arms: list[ArmConfig] = Field(min_length=1)
+    masters: list[MasterConfig] = Field(default_factory=list)
+
+    @model_validator(mode="after")
+    def _references(self) -> Self:
+        for kind, items in (("ports", self.ports), ("arms", self.arms), ("masters", self.masters)):
+            seen: set[str] = set()
+            for item in items:
+                if item.name in seen:
+                    raise ValueError(f"{kind}: duplicate name {item.name!r}")
+                seen.add(item.name)
+        ports = {p.name for p in self.ports}
+        for i, arm in enumerate(self.arms):
+            if arm.port is not None and arm.port not in ports:
+                raise ValueError(f"arms[{i}].port: no port named {arm.port!r} (ports: {sorted(ports)})")
+        return self
+
+    def arm(self, name: str) -> ArmConfig:
+        for arm in self.arms:
+            if arm.name == name:
+                return arm
+        raise NotFound(f"cell {self.name!r} has no arm {name!r}", field="arm")
+
+    def port(self, name: str) -> FloatArray:
+        for port in self.ports:
+            if port.name == name:
+                return np.asarray(port.position, dtype=np.float64)
+        raise NotFound(f"cell {self.name!r} has no port {name!r}", field="port")
+
+    def master(self, name: str) -> MasterConfig:
+        for master in self.masters:
+            if master.name == name:
+                return master
+        raise NotFound(f"cell {self.name!r} has no master {name!r}", field="master")
+
+
+def builtin_cells() -> list[str]:
+    """Names of the cells shipped with the package."""
+    return sorted(p.stem for p in CELLS_DIR.glob("*.toml"))
+
+
+def _location(loc: tuple[int | str, ...]) -> str:
+    out = ""
+    for part in loc:
+        out += f"[{part}]" if isinstance(part, int) else (f".{part}" if out else str(part))
+    return out
+
+
+def parse_cell(data: Mapping[str, Any], *, source: str = "<cell>") -> CellConfig:
+    """Validate a parsed cell description; :class:`ConfigError` names the first bad field."""
+    try:
+        return CellConfig.model_validate(data)
+    except ValidationError as exc:
+        first = exc.errors()[0]
+        where = _location(tuple(first["loc"])) or "<root>"
+        problems = "; ".join(f"{_location(tuple(e['loc'])) or '<root>'}: {e['msg']}" for e in exc.errors())
+        raise ConfigError(f"{source}: {problems}", field=where, errors=len(exc.errors())) from exc
+
+
+def load_cell(name_or_path: str | Path) -> CellConfig:
+    """Load a built-in cell by name (``aramis``, ``endopar``) or a TOML file by path."""
+    path = Path(name_or_path)
+    if not path.suffix and not path.exists():
+        path = CELLS_DIR / f"{name_or_path}.toml"
+        if not path.exists():
+            raise ConfigError(
+                f"no built-in cell {str(name_or_path)!r}; built-in: {', '.join(builtin_cells())}", field="cell"
+            )
+    try:
+        text = path.read_text(encoding="utf-8")
+    except OSError as exc:
+        raise ConfigError(f"cannot read cell file {path}: {exc.strerror}", field="cell") from exc
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError(f"{path}: not valid TOML: {exc}", field="cell") from exc
+    return parse_cell(data, source=str(path))
+
+
+def arm_kinematics(cell: CellConfig, arm_name: str) -> ArmKinematics:
+    """The kinematic chain of an instrument arm of ``cell`` (robot, base pose, instrument, port)."""
+    arm = cell.arm(arm_name)
+    if arm.instrument is None or arm.port is None:
+        raise ConfigError(f"arm {arm_name!r} of cell {cell.name!r} carries no instrument", field="arm")
+    return ArmKinematics(
+        robot=arm.robot, T_0_R=arm.T_0_R, instrument=arm.instrument.geometry(), port=cell.port(arm.port)
+    )

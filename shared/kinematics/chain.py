@@ -1,0 +1,200 @@
+"""The whole arm: instrument pose in the basis frame to robot and instrument joints.
+
+This chains the pieces of the thesis' control scheme (3.3.4, A.1, A.3/A.4): the
+trocar kinematics turns the virtual instrument pose ``T_0_V`` and the port into
+the flange pose ``T_0_F`` and the instrument joints; the flange pose goes into
+the robot frame (``T_R_F = inv(T_0_R) T_0_F``, thesis A.1); the robot's inverse
+kinematics gives the six arm joints. The forward direction (robot FK, then
+instrument FK) is the check every solution must pass: it reproduces ``T_0_V``
+while the shaft passes through the port.
+
+An optional eccentricity compensation (thesis 3.3.6) is applied to the ideal
+flange pose before the robot IK, as the thesis prescribes, and undone in the
+forward direction.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from enum import IntEnum
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from shared.kinematics.calibration import Eccentricity, compensate_flange_pose, eccentricity_correction
+from shared.kinematics.robots import (
+    Branch,
+    IKStatus,
+    RobotModel,
+    joints_from_pose,
+    joints_from_pose_batch,
+    pose_from_joints,
+)
+from shared.kinematics.transforms import FloatArray, invert_transform
+from shared.kinematics.trocar import (
+    InstrumentGeometry,
+    TrocarSolution,
+    TrocarStatus,
+    instrument_pose_from_joints,
+    trocar_from_virtual,
+    trocar_from_virtual_batch,
+)
+
+
+@dataclass(frozen=True)
+class ArmKinematics:
+    """One instrument arm: robot model, base pose, instrument, port, optional eccentricity.
+
+    robot        : the arm's kinematic model (limits and default branch included)
+    T_0_R        : (4, 4) robot base frame R in the basis frame 0 (thesis A.1)
+    instrument   : the instrument on the flange
+    port         : (3,) trocar point in frame 0, m
+    eccentricity : measured instrument eccentricity (thesis 3.3.6), or None
+    """
+
+    robot: RobotModel
+    T_0_R: FloatArray
+    instrument: InstrumentGeometry
+    port: FloatArray
+    eccentricity: Eccentricity | None = None
+
+    @property
+    def T_R_0(self) -> FloatArray:
+        return invert_transform(self.T_0_R)
+
+
+@dataclass(frozen=True)
+class ArmSolution:
+    """Joints for one instrument pose.
+
+    q       : (6,) robot joints (controller convention), rad
+    trocar  : the trocar solution (flange pose, instrument joints roll/wrist/yaw/jaw)
+    T_R_F   : (4, 4) flange pose commanded to the robot (eccentricity compensated)
+    """
+
+    q: FloatArray
+    trocar: TrocarSolution
+    T_R_F: FloatArray
+
+    @property
+    def instrument_joints(self) -> FloatArray:
+        """(4,) roll, wrist, yaw, jaw of the instrument, rad."""
+        t = self.trocar
+        return np.array([t.roll, t.wrist, t.yaw, t.jaw], dtype=np.float64)
+
+
+class ArmStatus(IntEnum):
+    """Per-pose outcome of :func:`arm_joints_from_instrument_pose_batch`.
+
+    Trocar problems come first (the robot is not even asked), then the robot's.
+    """
+
+    OK = 0
+    INVALID = 1
+    TOO_CLOSE_TO_PORT = 2
+    INSERTION = 3
+    INSTRUMENT_LIMIT = 4
+    UNREACHABLE = 5
+    JOINT_LIMIT = 6
+
+
+_FROM_TROCAR = {
+    TrocarStatus.INVALID: ArmStatus.INVALID,
+    TrocarStatus.TOO_CLOSE_TO_PORT: ArmStatus.TOO_CLOSE_TO_PORT,
+    TrocarStatus.INSERTION: ArmStatus.INSERTION,
+    TrocarStatus.INSTRUMENT_LIMIT: ArmStatus.INSTRUMENT_LIMIT,
+}
+_FROM_IK = {IKStatus.UNREACHABLE: ArmStatus.UNREACHABLE, IKStatus.JOINT_LIMIT: ArmStatus.JOINT_LIMIT}
+
+
+@dataclass(frozen=True)
+class ArmBatch:
+    """Joints for a batch of instrument poses, batch shape ``(N,)``.
+
+    q           : (N, 6) robot joints, NaN where not valid
+    instrument  : (N, 4) roll, wrist, yaw, jaw, NaN where not valid
+    valid       : (N,) bool
+    status      : (N,) :class:`ArmStatus`
+    limit_joint : (N,) index of the robot joint out of limits, -1 if none
+    trocar      : the trocar batch solution
+    """
+
+    q: FloatArray
+    instrument: FloatArray
+    valid: NDArray[np.bool_]
+    status: NDArray[np.int8]
+    limit_joint: NDArray[np.int8]
+    trocar: TrocarSolution
+
+
+def _robot_flange(arm: ArmKinematics, T_0_F: FloatArray) -> FloatArray:
+    T = T_0_F if arm.eccentricity is None else compensate_flange_pose(T_0_F, arm.eccentricity)
+    return arm.T_R_0 @ T
+
+
+def arm_joints_from_instrument_pose(
+    arm: ArmKinematics,
+    T_0_V: ArrayLike,
+    *,
+    jaw: float | None = None,
+    q_ref: ArrayLike | None = None,
+    roll_hint: float | None = None,
+    branch: Branch | None = None,
+) -> ArmSolution:
+    """Robot and instrument joints that put the virtual instrument at ``T_0_V``.
+
+    T_0_V : (4, 4) virtual instrument pose in frame 0
+    q_ref : (6,) current robot joints: the nearest solution is taken
+    Raises the trocar's or the robot's error (InvalidPose, Unreachable, JointLimitViolation).
+    """
+    trocar = trocar_from_virtual(T_0_V, arm.port, arm.instrument, jaw=jaw, roll_hint=roll_hint)
+    T_R_F = _robot_flange(arm, trocar.T_0_F)
+    q = joints_from_pose(arm.robot, T_R_F, branch=branch, q_ref=q_ref)
+    return ArmSolution(q=q, trocar=trocar, T_R_F=T_R_F)
+
+
+def arm_joints_from_instrument_pose_batch(
+    arm: ArmKinematics,
+    T_0_V: ArrayLike,
+    *,
+    jaw: ArrayLike | None = None,
+    q_ref: ArrayLike | None = None,
+    branch: Branch | None = None,
+) -> ArmBatch:
+    """Batch form of :func:`arm_joints_from_instrument_pose` over ``(N, 4, 4)`` poses.
+
+    Never raises for a single pose's problem; each row gets a status.
+    """
+    T = np.asarray(T_0_V, dtype=np.float64).reshape(-1, 4, 4)
+    trocar = trocar_from_virtual_batch(T, arm.port, arm.instrument, jaw=jaw)
+    # Rows the trocar rejected hold NaN or an out-of-range flange; the robot IK
+    # flags them invalid too, and their status stays the trocar's.
+    ik = joints_from_pose_batch(arm.robot, _robot_flange(arm, trocar.T_0_F), branch=branch, q_ref=q_ref)
+    status = np.full(T.shape[0], ArmStatus.OK, dtype=np.int8)
+    for code, arm_code in _FROM_IK.items():
+        status[ik.status == code] = arm_code
+    status[ik.status == IKStatus.INVALID] = ArmStatus.INVALID
+    for tcode, arm_code in _FROM_TROCAR.items():
+        status[trocar.status == tcode] = arm_code
+    valid = status == ArmStatus.OK
+    instrument = np.stack([trocar.roll, trocar.wrist, trocar.yaw, trocar.jaw], axis=-1)
+    instrument = np.where(valid[:, None], instrument, np.nan)
+    q = np.where(valid[:, None], ik.q, np.nan)
+    limit_joint = np.where(status == ArmStatus.JOINT_LIMIT, ik.limit_joint, -1).astype(np.int8)
+    return ArmBatch(q=q, instrument=instrument, valid=valid, status=status, limit_joint=limit_joint, trocar=trocar)
+
+
+def flange_pose_from_arm_joints(arm: ArmKinematics, q: ArrayLike) -> FloatArray:
+    """Flange pose in frame 0 of the ideal (non-eccentric) instrument, batch ``(..., 6) -> (..., 4, 4)``."""
+    T_0_F = arm.T_0_R @ pose_from_joints(arm.robot, q)
+    if arm.eccentricity is None:
+        return T_0_F
+    # compensate_flange_pose right-multiplies inv(R_corr); undo it.
+    return T_0_F @ eccentricity_correction(arm.eccentricity)
+
+
+def instrument_pose_from_arm_joints(
+    arm: ArmKinematics, q: ArrayLike, roll: ArrayLike, wrist: ArrayLike, yaw: ArrayLike
+) -> FloatArray:
+    """The full forward chain: robot FK, then instrument FK (thesis 3.3.4), ``T_0_V``."""
+    return instrument_pose_from_joints(flange_pose_from_arm_joints(arm, q), roll, wrist, yaw, arm.instrument)

@@ -1,0 +1,10 @@
+"""Pydantic models of the messages and API bodies every service shares.
+
+SI units throughout; every pose names its frame (ARCHITECTURE.md).
+"""
+
+from shared.schemas.geometry import JointState, Pose
+from shared.schemas.health import ServiceHealth
+from shared.schemas.state import ArmState, OperatingState
+
+__all__ = ["ArmState", "JointState", "OperatingState", "Pose", "ServiceHealth"]

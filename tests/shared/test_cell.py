@@ -1,0 +1,130 @@
+"""Cell configuration: the built-in cells are valid and reachable; bad files name the field."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from shared.cell import arm_kinematics, builtin_cells, load_cell, parse_cell
+from shared.errors import ConfigError, NotFound
+from shared.kinematics.chain import arm_joints_from_instrument_pose, instrument_pose_from_arm_joints
+from shared.kinematics.robots import MELFA_RV6SL
+from shared.kinematics.transforms import rotation_angle_between, transform_from
+
+
+def _minimal() -> dict[str, object]:
+    return {
+        "name": "lab",
+        "ports": [{"name": "p", "position": [0.0, 1.0, 0.0]}],
+        "arms": [
+            {
+                "name": "a",
+                "model": "melfa_rv6sl",
+                "port": "p",
+                "mount": {"position": [0.4, 2.0, 0.4], "euler_zyx_deg": [0, 45, 180]},
+                "max_joint_velocity": [1.0] * 6,
+                "max_joint_acceleration": [5.0] * 6,
+                "controller": {"protocol": "melfa-mxt", "port": 10001},
+                "instrument": {"kind": "grasper", "shaft_length": 0.45, "wrist_length": 0.009},
+            }
+        ],
+    }
+
+
+def test_builtin_cells_describe_the_thesis_cells() -> None:
+    assert set(builtin_cells()) >= {"aramis", "endopar"}
+    aramis = load_cell("aramis")
+    assert [a.model for a in aramis.arms] == ["melfa_rv6sl"] * 4
+    assert {a.role for a in aramis.arms} == {"instrument", "assistant", "camera"}
+    assert len(aramis.masters) == 2 and all(m.upside_down for m in aramis.masters)
+    endopar = load_cell("endopar")
+    assert sorted(a.model for a in endopar.arms) == ["kuka_kr6_2", "kuka_kr6_2", "staubli_rx90"]
+    assert not any(m.upside_down for m in endopar.masters)
+    # Every controller has its own socket in the simulated cell.
+    for cell in (aramis, endopar):
+        ports = [(a.controller.host, a.controller.port) for a in cell.arms]
+        assert len(set(ports)) == len(ports)
+
+
+@pytest.mark.parametrize("name", ["aramis", "endopar"])
+def test_every_instrument_arm_reaches_its_port(name: str) -> None:
+    """A straight instrument 7 cm inside each port is reachable with the arm's default branch."""
+    cell = load_cell(name)
+    for arm in cell.arms:
+        k = arm_kinematics(cell, arm.name)
+        above = np.array([0.5 * k.T_0_R[0, 3], k.port[1] + 0.5, 0.5 * k.T_0_R[2, 3]])
+        x = (k.port - above) / np.linalg.norm(k.port - above)
+        y = np.cross([0.0, 1.0, 0.0], x)
+        y /= np.linalg.norm(y)
+        T_0_V = transform_from(np.stack([x, y, np.cross(x, y)], axis=1), k.port + 0.07 * x)
+        sol = arm_joints_from_instrument_pose(k, T_0_V)
+        lo, hi = arm.robot.joint_limits.T
+        assert np.all((sol.q >= lo) & (sol.q <= hi))
+        back = instrument_pose_from_arm_joints(k, sol.q, sol.trocar.roll, sol.trocar.wrist, sol.trocar.yaw)
+        assert np.linalg.norm(back[:3, 3] - T_0_V[:3, 3]) < 1e-9
+        assert rotation_angle_between(back[:3, :3], T_0_V[:3, :3]) < 1e-9
+
+
+def test_degrees_are_converted_and_both_forms_rejected() -> None:
+    data = _minimal()
+    arm = data["arms"][0]  # type: ignore[index]
+    arm["joint_limits_deg"] = [[-90, 90]] * 6
+    cell = parse_cell(data)
+    np.testing.assert_allclose(cell.arms[0].robot.joint_limits, [[-math.pi / 2, math.pi / 2]] * 6)
+    assert cell.arms[0].mount.euler_zyx == pytest.approx([0.0, math.pi / 4, math.pi])
+    arm["joint_limits"] = [[-1, 1]] * 6
+    with pytest.raises(ConfigError, match="either joint_limits or joint_limits_deg"):
+        parse_cell(data)
+
+
+def test_configured_limits_and_branch_reach_the_model() -> None:
+    data = _minimal()
+    data["arms"][0]["default_branch"] = {"shoulder": -1, "elbow": 1, "wrist": -1}  # type: ignore[index]
+    robot = parse_cell(data).arms[0].robot
+    assert robot.default_branch == (-1, 1, -1)
+    np.testing.assert_array_equal(robot.a, MELFA_RV6SL.a)
+
+
+@pytest.mark.parametrize(
+    ("mutate", "field"),
+    [
+        (lambda d: d["arms"][0]["instrument"].update(shaft_length=-0.1), "arms[0].instrument.shaft_length"),
+        (lambda d: d["arms"][0].update(model="puma560"), "arms[0].model"),
+        (lambda d: d["arms"][0].update(port="nowhere"), "<root>"),
+        (lambda d: d["arms"][0]["controller"].update(port=70000), "arms[0].controller.port"),
+        (lambda d: d["arms"][0].update(joint_limits=[[1, -1]] * 6), "arms[0].joint_limits"),
+        (lambda d: d["arms"][0].update(max_joint_velocity=[1.0] * 5), "arms[0].max_joint_velocity"),
+        (lambda d: d["arms"][0]["mount"].update(position=[0, float("nan"), 0]), "arms[0].mount.position"),
+        (lambda d: d["arms"][0].update(colour="red"), "arms[0].colour"),
+        (lambda d: d["arms"].append(dict(d["arms"][0])), "<root>"),
+    ],
+)
+def test_bad_cells_name_the_field(mutate: object, field: str) -> None:
+    data = _minimal()
+    mutate(data)  # type: ignore[operator]
+    with pytest.raises(ConfigError) as info:
+        parse_cell(data, source="lab.toml")
+    assert info.value.field == field
+    assert "lab.toml" in info.value.message
+
+
+def test_unknown_references_are_not_found() -> None:
+    cell = parse_cell(_minimal())
+    with pytest.raises(NotFound, match="no arm 'b'"):
+        cell.arm("b")
+    with pytest.raises(NotFound, match="no port"):
+        cell.port("q")
+
+
+def test_files_that_are_not_cells(tmp_path: Path) -> None:
+    with pytest.raises(ConfigError, match="no built-in cell"):
+        load_cell("nosuchcell")
+    broken = tmp_path / "broken.toml"
+    broken.write_text("name = 'x'\narms = [\n")
+    with pytest.raises(ConfigError, match="not valid TOML"):
+        load_cell(broken)
+    with pytest.raises(ConfigError, match="cannot read"):
+        load_cell(tmp_path / "missing.toml")
