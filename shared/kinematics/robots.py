@@ -95,9 +95,9 @@ The robots (SI units; the thesis gives mm and deg):
   (the DH frame 6 of the table; no offset on J6). Limits are the nominal
   RV-6S/6SL data-sheet ranges. Default branch: front, elbow up, wrist +1.
   The thesis uses the KUKA configuration for the MELFA too (A.4), but with
-  J1 limited to +-170 deg a turned column leaves a blind sector behind the
-  robot and puts J1 near its limits for targets in front; the front/above/
-  non-flip posture is also the controller's usual one.
+  J1 limited to +-170 deg a turned column cannot reach anything within
+  10 deg of straight ahead (theta1 would be 180 +- 10 deg), which is where
+  the instruments work.
 * KUKA KR6/2 (EndoPAR, thesis A.3 fig. A.1): ``d1 = 675``, ``a1 = 300``,
   ``a2 = 650`` (the thesis' b), ``a3 = 155``, ``d4 = 600`` mm (the thesis' a =
   sqrt(155^2 + 600^2) and phi = atan(155/600)). The flange distance is not in
@@ -122,6 +122,11 @@ The robots (SI units; the thesis gives mm and deg):
   vertical, J3 = 0 forearm in line with it), all joints right-handed. Limits
   are the nominal data-sheet ranges. Default branch: front, elbow up, wrist +1.
   None of this was checked against a real RX90.
+
+Implementation. One vectorized kernel (:func:`_solve_branch`) serves every IK
+function, so the per-pose and batch results agree; batches run in blocks of
+poses that keep the temporaries in the CPU cache, and only the requested
+branch is solved unless ``q_ref`` asks for the nearest of all eight.
 """
 
 from __future__ import annotations
@@ -282,7 +287,10 @@ class RobotModel:
         for key in ("alpha", "a", "d", "joint_sign", "joint_offset"):
             object.__setattr__(self, key, _check_vector(getattr(self, key), key, n))
         object.__setattr__(self, "joint_limits", _check_limits(self.joint_limits, n))
-        object.__setattr__(self, "default_branch", _check_branch(self.default_branch, "default_branch"))
+        try:
+            object.__setattr__(self, "default_branch", _check_branch(self.default_branch, "default_branch"))
+        except InvalidInput as exc:
+            raise ConfigError(f"robot model {n!r}: {exc.message}", field="default_branch") from exc
         if not np.all(np.abs(self.joint_sign) == 1.0):
             raise ConfigError(f"joint_sign of robot model {n!r} must be +1 or -1 per joint", field="joint_sign")
         tol = 1e-12
@@ -309,7 +317,7 @@ class RobotModel:
         for i in (1, 2, 4):
             if abs(d[i]) > tol:
                 raise ConfigError(
-                    f"robot model {n!r}: d{i + 1} must be 0 for a spherical wrist, got {d[i]:.6g} m",
+                    f"robot model {n!r}: d{i + 1} must be 0 for the closed-form IK, got {d[i]:.6g} m",
                     field=f"d[{i}]",
                 )
         if np.hypot(a[3], d[3]) <= 0.0:
@@ -425,25 +433,43 @@ def _theta(model: RobotModel, q: FloatArray) -> FloatArray:
     return model.joint_sign * q + model.joint_offset
 
 
-def _links(model: RobotModel, q: FloatArray) -> FloatArray:
-    """Link transforms ``T_{i-1,i}``, shape ``(..., 6, 4, 4)`` (thesis A.2, modified DH)."""
+_Frame = tuple[FloatArray, FloatArray, FloatArray, FloatArray]
+
+
+def _chain(model: RobotModel, q: FloatArray) -> list[_Frame]:
+    """Frames 0..6 as axis columns ``(x, y, z, p)``, each ``(..., 3)`` (thesis eq. A.1).
+
+    Each step is ``T_0i = T_0,i-1 Rx(alpha) Tx(a) Rz(theta) Tz(d)`` (modified DH) written
+    out on the axis columns, which is several times faster than batched 4x4 matmuls.
+    """
     g = model._geom
     th = _theta(model, q)
-    ct, st = np.cos(th), np.sin(th)
-    L = np.zeros((*th.shape, 4, 4))
-    L[..., 0, 0] = ct
-    L[..., 0, 1] = -st
-    L[..., 0, 3] = model.a
-    L[..., 1, 0] = st * g.ca
-    L[..., 1, 1] = ct * g.ca
-    L[..., 1, 2] = -g.sa
-    L[..., 1, 3] = -g.sa * model.d
-    L[..., 2, 0] = st * g.sa
-    L[..., 2, 1] = ct * g.sa
-    L[..., 2, 2] = g.ca
-    L[..., 2, 3] = g.ca * model.d
-    L[..., 3, 3] = 1.0
-    return L
+    ct, st = np.cos(th)[..., None], np.sin(th)[..., None]
+    shape = (*q.shape[:-1], 3)
+    x, y, z = (np.broadcast_to(np.eye(3)[k], shape) for k in range(3))
+    p: FloatArray = np.zeros(shape)
+    frames: list[_Frame] = [(x, y, z, p)]
+    for i in range(6):
+        ca, sa = g.ca[i], g.sa[i]
+        # the x axis stays, y and z turn about it by alpha_{i-1}
+        y_a = ca * y + sa * z
+        z_a = ca * z - sa * y
+        p = p + model.a[i] * x + model.d[i] * z_a
+        c, s = ct[..., i, :], st[..., i, :]
+        x, y, z = c * x + s * y_a, c * y_a - s * x, z_a
+        frames.append((x, y, z, p))
+    return frames
+
+
+def _assemble(frame: _Frame) -> FloatArray:
+    x, y, z, p = frame
+    T = np.zeros((*p.shape[:-1], 4, 4))
+    T[..., :3, 0] = x
+    T[..., :3, 1] = y
+    T[..., :3, 2] = z
+    T[..., :3, 3] = p
+    T[..., 3, 3] = 1.0
+    return T
 
 
 def pose_from_joints(model: RobotModel, q: ArrayLike) -> FloatArray:
@@ -452,11 +478,7 @@ def pose_from_joints(model: RobotModel, q: ArrayLike) -> FloatArray:
     q : array, shape (..., 6)  controller joint angles, rad
     returns array, shape (..., 4, 4)
     """
-    L = _links(model, _as_joints(q, "q"))
-    T = L[..., 0, :, :]
-    for i in range(1, 6):
-        T = T @ L[..., i, :, :]
-    return T
+    return _assemble(_chain(model, _as_joints(q, "q"))[6])
 
 
 def link_poses_from_joints(model: RobotModel, q: ArrayLike) -> FloatArray:
@@ -466,12 +488,7 @@ def link_poses_from_joints(model: RobotModel, q: ArrayLike) -> FloatArray:
     returns array, shape (..., 7, 4, 4)
     """
     qa = _as_joints(q, "q")
-    L = _links(model, qa)
-    out = np.empty((*qa.shape[:-1], 7, 4, 4))
-    out[..., 0, :, :] = np.eye(4)
-    for i in range(6):
-        out[..., i + 1, :, :] = out[..., i, :, :] @ L[..., i, :, :]
-    return out
+    return np.stack([_assemble(f) for f in _chain(model, qa)], axis=-3)
 
 
 def wrist_centre_from_pose(model: RobotModel, T_R_F: ArrayLike) -> FloatArray:
@@ -513,15 +530,21 @@ def _rows_valid(C: FloatArray) -> NDArray[np.bool_]:
 
 
 def _solve_branch(
-    g: _Geometry, C: FloatArray, branch: Branch, th1_ref: FloatArray | float, th4_ref: FloatArray | float
+    g: _Geometry,
+    C: FloatArray,
+    shoulder: FloatArray | float,
+    elbow: FloatArray | float,
+    wrist: FloatArray | float,
+    th1_ref: FloatArray | float,
+    th4_ref: FloatArray | float,
 ) -> tuple[FloatArray, NDArray[np.bool_]]:
-    """DH angles of one branch for every pose.
+    """DH angles of one branch per pose: the closed-form IK kernel.
 
-    C : (16, n) pose entries (finite rigid transforms); th1_ref, th4_ref: DH angles used at
-    the J1-axis and wrist singularities, scalar or (n,).
+    C : (16, n) pose entries (finite rigid transforms)
+    shoulder, elbow, wrist : +-1, scalar or (n,); wrist here is the sign of theta5 itself
+    th1_ref, th4_ref : DH angles used at the J1-axis and wrist singularities, scalar or (n,)
     returns theta (6, n) and reachable (n,)
     """
-    shoulder, elbow, wrist = branch
     r00, r02, px = C[0], C[2], C[3]
     r10, r12, py = C[4], C[6], C[7]
     r20, r22, pz = C[8], C[10], C[11]
@@ -533,8 +556,8 @@ def _solve_branch(
     nz = pz - g.d6 * r22
     p = np.sqrt(nx * nx + ny * ny)
     on_axis = p < AXIS_TOL
-    if shoulder < 0:
-        nx, ny = -nx, -ny
+    # the turned column (shoulder -1) points away from N
+    nx, ny = shoulder * nx, shoulder * ny
     th1 = np.arctan2(ny, nx)
     if np.any(on_axis):
         th1 = np.where(on_axis, th1_ref, th1)
@@ -544,7 +567,7 @@ def _solve_branch(
         p = np.where(on_axis, 0.0, p)
     else:
         c1, s1 = nx / p, ny / p
-    rho = (p if shoulder > 0 else -p) - g.a1
+    rho = shoulder * p - g.a1
     h = g.d1 - nz
     # law of cosines in the triangle J2, J3, N (thesis A.3 uses the half-angle form)
     k = (rho * rho + h * h - (g.a2 * g.a2 + g.R * g.R)) / (2.0 * g.a2 * g.R)
@@ -552,7 +575,7 @@ def _solve_branch(
     k = np.clip(k, -1.0, 1.0)
     beta = np.arccos(k)
     # elbow above the line J2 -> N  <=>  Y * sign(rho) > 0  (alpha1 = -pi/2, a2 > 0)
-    sigma = np.where(rho >= 0.0, float(elbow), -float(elbow))
+    sigma = np.where(rho >= 0.0, elbow, -elbow)
     th3 = sigma * beta - g.psi
     ssb = sigma * np.sqrt((1.0 - k) * (1.0 + k))  # sin(sigma beta)
     c3 = k * g.cpsi + ssb * g.spsi
@@ -580,9 +603,8 @@ def _solve_branch(
     m12 = (e * g.s3a) * v2
     m22 = (e * g.s3a) * (s23 * u2 + c23 * r22)
     # M = Rz(a) Ry(b) Rz(c) with theta4 = a, theta5 = -s4 b, theta6 = e c
-    sgn = -g.s4 * wrist  # joint_sign[4] is folded in by the caller
-    if sgn < 0:
-        m02, m12 = -m02, -m12
+    sgn = -g.s4 * wrist  # sign of b
+    m02, m12 = sgn * m02, sgn * m12
     sb = np.sqrt(m02 * m02 + m12 * m12)
     b = np.arctan2(sgn * sb, m22)
     a = np.arctan2(m12, m02)
@@ -662,8 +684,10 @@ def _solve(
     inside = np.empty((n, 6), dtype=bool)
     chosen = np.empty(n, dtype=np.int8)
     input_ok = np.empty(n, dtype=bool)
-    for s in range(0, n, _BLOCK):
-        e = min(s + _BLOCK, n)
+    # all candidates of a block go through the kernel together: keep that at _BLOCK columns
+    block = max(1, _BLOCK // len(candidates))
+    for s in range(0, n, block):
+        e = min(s + block, n)
         blk = _solve_block(model, flat[s:e], candidates, None if q_ref is None else q_ref[s:e], check_limits)
         q[s:e] = blk[0].T
         inside[s:e] = blk[1].T
@@ -682,11 +706,43 @@ def _solve_block(
 ) -> tuple[FloatArray, NDArray[np.bool_], NDArray[np.bool_], NDArray[np.int8], NDArray[np.bool_]]:
     """One block of :func:`_solve`: flat (m, 16) poses, q_ref (m, 6) or None.
 
+    With several candidates every pose is solved for each (as one kernel call over
+    the stacked copies) and the nearest valid solution to q_ref is kept.
     Returns q (6, m), inside (6, m), reachable (m,), branch index (m,), input_ok (m,).
     """
     m = flat.shape[0]
-    # (16, m): each entry contiguous over the poses, which the elementwise kernel wants
-    C = np.ascontiguousarray(flat.T)
+    nb = len(candidates)
+    signs = np.array(candidates, dtype=np.float64)  # (nb, 3)
+    if nb == 1:
+        q, inside, reach, input_ok = _solve_rows(model, flat, signs[0], q_ref)
+        return q, inside, reach, np.full(m, ALL_BRANCHES.index(candidates[0]), dtype=np.int8), input_ok
+    assert q_ref is not None
+    rows = np.repeat(signs, m, axis=0)  # branch-major: all poses for candidate 0, then 1, ...
+    q, inside, reach, input_ok = _solve_rows(model, np.tile(flat, (nb, 1)), rows, np.tile(q_ref, (nb, 1)))
+    q = q.reshape(6, nb, m)
+    inside = inside.reshape(6, nb, m)
+    reach = reach.reshape(nb, m)
+    # valid (reachable and, if checked, within limits) ranks before merely reachable, then distance
+    # (a distance in rad^2 never comes near the offset of 1e6)
+    dist = np.sum((q - q_ref.T[:, None, :]) ** 2, axis=0)
+    good = reach & (inside.all(axis=0) | (not check_limits))
+    cost = np.where(good, dist, np.where(reach, 1e6 + dist, np.inf))
+    pick = np.argmin(cost, axis=0)  # first of equals: ALL_BRANCHES order
+    cols = np.arange(m)
+    branch_index = np.array([ALL_BRANCHES.index(b) for b in candidates], dtype=np.int8)[pick]
+    return q[:, pick, cols], inside[:, pick, cols], reach[pick, cols], branch_index, input_ok[:m]
+
+
+def _solve_rows(
+    model: RobotModel, flat: FloatArray, signs: FloatArray, q_ref: FloatArray | None
+) -> tuple[FloatArray, NDArray[np.bool_], NDArray[np.bool_], NDArray[np.bool_]]:
+    """Validate, solve and wrap: flat (m, 16) poses, signs (3,) or (m, 3) branch, q_ref (m, 6) or None.
+
+    Returns q (6, m), inside (6, m), reachable (m,), input_ok (m,).
+    """
+    # (16, m): each entry contiguous over the poses, which the elementwise kernel wants. Always a
+    # copy (for m = 1 the transpose is already contiguous): invalid rows are overwritten below.
+    C = np.array(flat.T, order="C")
     finite = np.isfinite(C).all(axis=0)
     if not finite.all():
         C[:, ~finite] = _EYE16
@@ -700,40 +756,17 @@ def _solve_block(
     th1_ref: FloatArray | float
     th4_ref: FloatArray | float
     if q_ref is None:
-        qr = None
         target: FloatArray = 0.5 * (lo + hi)
         th1_ref, th4_ref = float(model.joint_offset[0]), float(model.joint_offset[3])
     else:
-        qr = q_ref.T  # (6, m)
-        target = np.clip(qr, lo, hi)
+        target = np.clip(q_ref.T, lo, hi)
         th1_ref = model.joint_sign[0] * q_ref[:, 0] + model.joint_offset[0]
         th4_ref = model.joint_sign[3] * q_ref[:, 3] + model.joint_offset[3]
-
-    best: tuple[FloatArray, NDArray[np.bool_], NDArray[np.bool_]] | None = None
-    best_cost = np.full(m, np.inf)
-    best_branch = np.zeros(m, dtype=np.int8)
-    for br in candidates:
-        # the wrist label is defined on joint_sign[4] * theta5
-        solve_as = Branch(br.shoulder, br.elbow, br.wrist * int(model.joint_sign[4]))
-        theta, reach = _solve_branch(model._geom, C, solve_as, th1_ref, th4_ref)
-        q, inside = _wrap(sign * (theta - off), target, lo, hi)
-        if qr is None or len(candidates) == 1:
-            best = (q, inside, reach)
-            best_branch[:] = ALL_BRANCHES.index(br)
-            break
-        # valid (reachable and, if checked, within limits) ranks before merely reachable, then distance
-        dist = np.sum((q - qr) ** 2, axis=0)
-        good = reach & (inside.all(axis=0) | (not check_limits))
-        cost = np.where(good, dist, np.where(reach, 1e6 + dist, np.inf))
-        take = cost < best_cost
-        if best is None:
-            best = (q, inside, reach)
-        else:
-            best = (np.where(take, q, best[0]), np.where(take, inside, best[1]), np.where(take, reach, best[2]))
-        best_cost = np.where(take, cost, best_cost)
-        best_branch[take] = ALL_BRANCHES.index(br)
-    assert best is not None
-    return best[0], best[1], best[2], best_branch, input_ok
+    s = signs.T
+    # the wrist label is defined on joint_sign[4] * theta5
+    theta, reach = _solve_branch(model._geom, C, s[0], s[1], s[2] * model.joint_sign[4], th1_ref, th4_ref)
+    q, inside = _wrap(sign * (theta - off), target, lo, hi)
+    return q, inside, reach, input_ok
 
 
 _EYE16 = np.eye(4).reshape(16, 1)
@@ -897,12 +930,11 @@ def all_joints_from_pose(
     T = np.asarray(T_R_F, dtype=np.float64)
     if T.shape != (4, 4):
         raise InvalidPose(f"Expected T_R_F with shape (4, 4), got {T.shape}", field="T_R_F")
-    out: list[tuple[Branch, FloatArray]] = []
-    for b in ALL_BRANCHES:
-        sol = _solve(model, T[None], b, None, check_limits)
-        if not sol.input_ok[0]:
-            as_transform(T, "T_R_F")  # raises with the precise reason
-            raise InvalidPose("T_R_F is not a rigid transform", field="T_R_F")
-        if sol.reachable[0] and (sol.within[0] or not check_limits):
-            out.append((b, sol.q[0]))
-    return out
+    # one kernel call over eight copies of the pose, one per branch
+    signs = np.array(ALL_BRANCHES, dtype=np.float64)
+    q, inside, reach, input_ok = _solve_rows(model, np.tile(T.reshape(1, 16), (8, 1)), signs, None)
+    if not input_ok[0]:
+        as_transform(T, "T_R_F")  # raises with the precise reason
+        raise InvalidPose("T_R_F is not a rigid transform", field="T_R_F")
+    ok = reach & (inside.all(axis=0) | (not check_limits))
+    return [(b, np.ascontiguousarray(q[:, i])) for i, b in enumerate(ALL_BRANCHES) if ok[i]]

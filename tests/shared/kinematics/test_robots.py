@@ -171,30 +171,32 @@ def test_default_branch_and_shapes() -> None:
 
 
 def _mixed_batch(model: RobotModel) -> tuple[np.ndarray, list[str]]:
+    """Good poses of the default branch with invalid, unreachable and limit-violating ones between them."""
     q = _random_q(model, 200, seed=20)
-    q = q[np.all(_geometric_branch(model, q) == model.default_branch, axis=1)][:6]
-    T = pose_from_joints(model, q)
+    q = q[np.all(_geometric_branch(model, q) == model.default_branch, axis=1)][:8]
+    T = list(pose_from_joints(model, q))
     kinds = ["ok"] * len(T)
     nan = T[0].copy()
     nan[0, 3] = np.nan
-    inf = T[0].copy()
+    inf = T[1].copy()
     inf[1, 1] = np.inf
-    skew = T[0].copy()
+    skew = T[2].copy()
     skew[:3, :3] *= 1.01
-    far = T[0].copy()
+    far = T[3].copy()
     far[:3, 3] = [5.0, 0.0, 0.5]
-    rows = [nan, inf, skew, far]
-    kinds += ["invalid", "invalid", "invalid", "unreachable"]
-    # a front pose turned by 180 deg about the base axis: the front branch needs J1 = 180 deg
-    front = pose_from_joints(model, np.array([0.0, 0.3, 1.8, 0.0, 0.8, 0.0]))
-    rows.append(_rigid(rot_z(np.pi), np.zeros(3)) @ front)
-    kinds.append("limit")
-    return np.concatenate([T, np.array(rows)]), kinds
+    # J5 bent by 150 deg, beyond every model's J5 range, in the default wrist configuration
+    q_bent = q[4].copy()
+    q_bent[4] = 150 * DEG * model.default_branch.wrist
+    T += [nan, inf, skew, far, pose_from_joints(model, q_bent)]
+    kinds += ["invalid", "invalid", "invalid", "unreachable", "limit"]
+    order = np.random.default_rng(21).permutation(len(T))
+    return np.array(T)[order], [kinds[i] for i in order]
 
 
-@pytest.mark.parametrize("model", [MELFA_RV6SL, STAUBLI_RX90], ids=["melfa_rv6sl", "staubli_rx90"])
+@pytest.mark.parametrize("model", MODELS, ids=IDS)
 def test_batch_agrees_with_per_pose_including_invalid_rows(model: RobotModel) -> None:
     T, kinds = _mixed_batch(model)
+    T_before = T.copy()
     res = joints_from_pose_batch(model, T)
     good = np.array([k == "ok" for k in kinds])
     expected = {
@@ -206,7 +208,7 @@ def test_batch_agrees_with_per_pose_including_invalid_rows(model: RobotModel) ->
     np.testing.assert_array_equal(res.status, [expected[k] for k in kinds])
     np.testing.assert_array_equal(res.valid, good)
     assert np.all(np.isnan(res.q[~good]))
-    assert res.limit_joint[kinds.index("limit")] == 0  # J1
+    assert res.limit_joint[kinds.index("limit")] == 4  # J5
     assert np.all(res.limit_joint[[k != "limit" for k in kinds]] == -1)
     # invalid rows do not contaminate the others
     clean = joints_from_pose_batch(model, T[good])
@@ -223,19 +225,22 @@ def test_batch_agrees_with_per_pose_including_invalid_rows(model: RobotModel) ->
                 joints_from_pose(model, T[k])
             assert err_u.value.field == "T_R_F"
         else:
-            with pytest.raises(JointLimitViolation, match=r"J1 = -?\d+\.\d\d rad outside \[") as err_l:
+            with pytest.raises(JointLimitViolation, match=r"J5 = -?\d+\.\d\d rad outside \[") as err_l:
                 joints_from_pose(model, T[k])
             assert err_l.value.details["joint"] == res.limit_joint[k]
     # the same over all branches (q_ref given): per pose and batch still agree row by row
     res_ref = joints_from_pose_batch(model, T, q_ref=np.zeros(6))
-    np.testing.assert_array_equal(res_ref.status[~good], [IKStatus.INVALID] * 3 + list(res_ref.status[-2:]))
-    assert res_ref.status[kinds.index("unreachable")] == IKStatus.UNREACHABLE
-    for k in range(len(T)):
+    for k, kind in enumerate(kinds):
+        assert (res_ref.status[k] == IKStatus.INVALID) == (kind == "invalid")
+        if kind == "unreachable":
+            assert res_ref.status[k] == IKStatus.UNREACHABLE
         if res_ref.valid[k]:
             np.testing.assert_allclose(joints_from_pose(model, T[k], q_ref=np.zeros(6)), res_ref.q[k], atol=1e-12)
         elif res_ref.status[k] == IKStatus.JOINT_LIMIT:
             with pytest.raises(JointLimitViolation, match="no branch is within limits"):
                 joints_from_pose(model, T[k], q_ref=np.zeros(6))
+    # nothing was written into the caller's array
+    np.testing.assert_array_equal(T, T_before)
 
 
 # --------------------------------------------------------------------------- errors
@@ -354,7 +359,9 @@ def test_wrist_centre_on_j1_axis(model: RobotModel) -> None:
             assert pos < POS_TOL and rot < ROT_TOL
             sols.append(q)
         assert sols, "no branch reaches the on-axis pose"
-    batch = joints_from_pose_batch(model, np.array([T, T]), q_ref=np.array([[0.4, 0, 0, 0, 0, 0], [-0.2, 0, 0, 0, 0, 0]]))
+    batch = joints_from_pose_batch(
+        model, np.array([T, T]), q_ref=np.array([[0.4, 0, 0, 0, 0, 0], [-0.2, 0, 0, 0, 0, 0]])
+    )
     np.testing.assert_allclose(batch.q[:, 0], [0.4, -0.2], atol=1e-12)
 
 
@@ -364,13 +371,15 @@ def test_straight_wrist_keeps_theta4(model: RobotModel) -> None:
     if model is KUKA_KR6_2:
         q = np.array([0.3, -1.2, 1.6, 0.9, 0.0, -0.4])
     T = pose_from_joints(model, q)
-    for branch in ALL_BRANCHES:
+    own = _geometric_branch(model, q[None])[0]
+    for wrist in (1, -1):
+        # both wrist labels of the arm configuration of q meet at the singularity
+        branch = Branch(int(own[0]), int(own[1]), wrist)
         for q_ref, q4 in ((np.array([0.0, 0.0, 0.0, -0.7, 0.0, 0.0]), -0.7), (None, 0.0)):
-            try:
-                sol = joints_from_pose(model, T, branch=branch, q_ref=q_ref)
-            except (JointLimitViolation, Unreachable):
-                continue
+            sol = joints_from_pose(model, T, branch=branch, q_ref=q_ref)
             assert sol[3] == pytest.approx(q4, abs=1e-12)
+            assert abs(sol[4]) < 1e-12
+            np.testing.assert_allclose(sol[[0, 1, 2]], q[[0, 1, 2]], atol=1e-9)
             pos, rot = _pose_errors(pose_from_joints(model, sol), T)
             assert pos < POS_TOL and rot < ROT_TOL
     # the same branch with the current theta4 gives the original joints back
@@ -455,28 +464,21 @@ def test_branch_with_q_ref_only_picks_the_wrap() -> None:
 
 def test_j6_wrap_honours_limits() -> None:
     model = KUKA_KR6_2  # A4 and A6 within +-350 deg
-    q = np.array([0.0, -1.0, 1.5, 0.3, 0.6, 5 * DEG])
+    q = np.array([0.0, -1.0, 1.5, 0.3, 0.6, 100 * DEG])
     T = pose_from_joints(model, q)
     branch = Branch(*_geometric_branch(model, q[None])[0])
 
-    def a6(q6_ref: float) -> float:
-        q_ref = q.copy()
-        q_ref[5] = q6_ref * DEG
+    def a6(q6_ref: float | None) -> float:
+        q_ref = None if q6_ref is None else np.concatenate([q[:5], [q6_ref * DEG]])
         return float(joints_from_pose(model, T, branch=branch, q_ref=q_ref)[5] / DEG)
 
-    assert a6(0.0) == pytest.approx(5.0, abs=1e-7)
-    assert a6(300.0) == pytest.approx(365.0 - 360.0, abs=1e-7)  # 365 deg is nearer, but beyond +350
-    assert a6(-200.0) == pytest.approx(-355.0, abs=1e-7)
-    assert a6(-345.0) == pytest.approx(-355.0, abs=1e-7)
-    assert a6(900.0) == pytest.approx(5.0, abs=1e-7)  # q_ref beyond the limit: clipped to +350 first
-    q2 = q.copy()
-    q2[5] = -100 * DEG
-    T2 = pose_from_joints(model, q2)
-    q_ref = q2.copy()
-    q_ref[5] = 200 * DEG
-    assert joints_from_pose(model, T2, branch=branch, q_ref=q_ref)[5] == pytest.approx(260 * DEG, abs=1e-9)
-    # without q_ref: nearest to the middle of the range
-    assert joints_from_pose(model, T2, branch=branch)[5] == pytest.approx(-100 * DEG, abs=1e-9)
+    # within +-350 deg, A6 = 100 deg has the equivalents 100 and -260 deg
+    assert a6(None) == pytest.approx(100.0, abs=1e-7)  # nearest to the middle of the range
+    assert a6(0.0) == pytest.approx(100.0, abs=1e-7)
+    assert a6(-200.0) == pytest.approx(-260.0, abs=1e-7)
+    assert a6(-345.0) == pytest.approx(-260.0, abs=1e-7)  # -620 deg would be beyond the limit
+    assert a6(300.0) == pytest.approx(100.0, abs=1e-7)  # 460 deg is nearer, but beyond +350
+    assert a6(-900.0) == pytest.approx(-260.0, abs=1e-7)  # q_ref beyond the limit: clipped to -350 first
     q3 = q.copy()
     q3[3] = 200 * DEG
     T3 = pose_from_joints(model, q3)
@@ -607,6 +609,7 @@ def test_melfa_alpha5_slip_and_convention() -> None:
     # ... and J5 = 90 deg points the flange down
     T = pose_from_joints(MELFA_RV6SL, np.array([0, 0, 90, 0, 90, 0]) * DEG)
     np.testing.assert_allclose(T[:3, 2], [0, 0, -1], atol=1e-12)
+    np.testing.assert_allclose(T[:3, 0], [1, 0, 0], atol=1e-12)
     # d6 = 85 mm (the DH table), not the 77 mm of thesis A.4
     assert MELFA_RV6SL.d[5] == pytest.approx(0.085)
 
