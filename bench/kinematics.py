@@ -28,10 +28,9 @@ from shared.kinematics.chain import (
     arm_joints_from_instrument_pose_batch,
     flange_pose_from_arm_joints,
     instrument_pose_from_arm_joints,
+    sample_instrument_poses,
 )
 from shared.kinematics.robots import MELFA_RV6SL, joints_from_pose, joints_from_pose_batch, pose_from_joints
-from shared.kinematics.transforms import matrix_from_axis_angle, rot_z, transform_from
-from shared.kinematics.trocar import instrument_pose_from_joints
 
 N_POSES = 62_500
 
@@ -69,19 +68,7 @@ def bench_batch_ik(rng: np.random.Generator, repeats: int) -> tuple[float, float
 
 def bench_trocar(rng: np.random.Generator, n: int) -> tuple[int, float, float]:
     k = arm_kinematics(load_cell("aramis"), "arm1")
-    g = k.instrument
-    above = np.array([0.5 * k.T_0_R[0, 3], k.port[1] + 0.5, 0.5 * k.T_0_R[2, 3]])
-    u0 = (k.port - above) / np.linalg.norm(k.port - above)
-    u = matrix_from_axis_angle(np.cross(u0, rng.normal(size=(n, 3))), rng.uniform(0, np.radians(25), n)) @ u0
-    helper = np.where(np.abs(u[:, 1:2]) < 0.9, np.array([[0.0, 1.0, 0.0]]), np.array([[1.0, 0.0, 0.0]]))
-    x = np.cross(helper, u)
-    x /= np.linalg.norm(x, axis=1, keepdims=True)
-    R_0F = np.stack([x, np.cross(u, x), u], axis=-1) @ rot_z(rng.uniform(-np.pi, np.pi, n))
-    L = k.port + rng.uniform(g.min_insertion + 0.005, 0.15, n)[:, None] * u
-    T_0_F = transform_from(R_0F, L - g.shaft_length * u)
-    T_0_V = instrument_pose_from_joints(
-        T_0_F, np.zeros(n), rng.uniform(*g.wrist_limits, n) * 0.9, rng.uniform(*g.yaw_limits, n) * 0.9, g
-    )
+    T_0_V = sample_instrument_poses(k, n, rng)
     sol = arm_joints_from_instrument_pose_batch(k, T_0_V)
     ok = sol.valid
     inst = sol.instrument[ok]
@@ -105,5 +92,6 @@ def main(argv: Sequence[str] = ()) -> int:
     print(f"batch_ik: MELFA RV-6SL, default branch, best of {args.repeats} batch runs, one loop over the same poses")
     print(f"batch_ik: {N_POSES} poses {batch_ms:.1f} ms vs per-pose loop {loop_ms:.0f} ms = {loop_ms / batch_ms:.0f}x")
     n, tip, port = bench_trocar(rng, args.trocar_targets)
+    print(f"trocar: {args.trocar_targets} poses sampled through arm1's port, {n} reachable within all limits")
     print(f"trocar: {n} targets max_tip_err {tip:.2e} m max_port_err {port:.2e} m")
     return 0

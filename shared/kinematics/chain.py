@@ -30,7 +30,7 @@ from shared.kinematics.robots import (
     joints_from_pose_batch,
     pose_from_joints,
 )
-from shared.kinematics.transforms import FloatArray, invert_transform
+from shared.kinematics.transforms import FloatArray, invert_transform, matrix_from_axis_angle, rot_z, transform_from
 from shared.kinematics.trocar import (
     InstrumentGeometry,
     TrocarSolution,
@@ -198,3 +198,48 @@ def instrument_pose_from_arm_joints(
 ) -> FloatArray:
     """The full forward chain: robot FK, then instrument FK (thesis 3.3.4), ``T_0_V``."""
     return instrument_pose_from_joints(flange_pose_from_arm_joints(arm, q), roll, wrist, yaw, arm.instrument)
+
+
+def nominal_shaft_direction(arm: ArmKinematics) -> FloatArray:
+    """(3,) unit vector from above the arm's side of the table down through its port.
+
+    The direction an instrument on this arm naturally takes: from a point half way
+    between the table centre and the robot base, 0.5 m above the port, through the port.
+    """
+    above = np.array([0.5 * arm.T_0_R[0, 3], arm.port[1] + 0.5, 0.5 * arm.T_0_R[2, 3]])
+    u = arm.port - above
+    out: FloatArray = u / np.linalg.norm(u)
+    return out
+
+
+def sample_instrument_poses(
+    arm: ArmKinematics,
+    n: int,
+    rng: np.random.Generator,
+    *,
+    cone: float = np.radians(25.0),
+    max_depth: float = 0.15,
+    joint_fraction: float = 0.9,
+) -> FloatArray:
+    """Random instrument poses whose shaft passes the arm's port, ``(n, 4, 4)`` ``T_0_V``.
+
+    Shaft directions uniform in angle within ``cone`` (rad) of
+    :func:`nominal_shaft_direction`, wrist-joint depth below the port in
+    ``[min_insertion + 5 mm, max_depth]``, any flange roll, and wrist and yaw
+    within ``joint_fraction`` of their limits, through the instrument's forward
+    kinematics. The robot may not reach all of them: that is for the IK to say.
+    """
+    g = arm.instrument
+    u0 = nominal_shaft_direction(arm)
+    tilt = matrix_from_axis_angle(np.cross(u0, rng.normal(size=(n, 3))), rng.uniform(0.0, cone, n))
+    u = tilt @ u0
+    # A frame with z along the shaft, from any helper axis not parallel to it.
+    helper = np.where(np.abs(u[:, 1:2]) < 0.9, np.array([[0.0, 1.0, 0.0]]), np.array([[1.0, 0.0, 0.0]]))
+    x = np.cross(helper, u)
+    x /= np.linalg.norm(x, axis=1, keepdims=True)
+    R_0F = np.stack([x, np.cross(u, x), u], axis=-1) @ rot_z(rng.uniform(-np.pi, np.pi, n))
+    L = arm.port + rng.uniform(g.min_insertion + 0.005, max_depth, n)[:, None] * u
+    T_0_F = transform_from(R_0F, L - g.shaft_length * u)
+    wrist = rng.uniform(*g.wrist_limits, n) * joint_fraction
+    yaw = rng.uniform(*g.yaw_limits, n) * joint_fraction
+    return instrument_pose_from_joints(T_0_F, np.zeros(n), wrist, yaw, g)

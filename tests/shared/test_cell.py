@@ -10,7 +10,11 @@ import pytest
 
 from shared.cell import arm_kinematics, builtin_cells, load_cell, parse_cell
 from shared.errors import ConfigError, NotFound
-from shared.kinematics.chain import arm_joints_from_instrument_pose, instrument_pose_from_arm_joints
+from shared.kinematics.chain import (
+    arm_joints_from_instrument_pose,
+    instrument_pose_from_arm_joints,
+    nominal_shaft_direction,
+)
 from shared.kinematics.robots import MELFA_RV6SL
 from shared.kinematics.transforms import rotation_angle_between, transform_from
 
@@ -55,8 +59,7 @@ def test_every_instrument_arm_reaches_its_port(name: str) -> None:
     cell = load_cell(name)
     for arm in cell.arms:
         k = arm_kinematics(cell, arm.name)
-        above = np.array([0.5 * k.T_0_R[0, 3], k.port[1] + 0.5, 0.5 * k.T_0_R[2, 3]])
-        x = (k.port - above) / np.linalg.norm(k.port - above)
+        x = nominal_shaft_direction(k)
         y = np.cross([0.0, 1.0, 0.0], x)
         y /= np.linalg.norm(y)
         T_0_V = transform_from(np.stack([x, y, np.cross(x, y)], axis=1), k.port + 0.07 * x)

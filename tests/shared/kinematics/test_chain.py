@@ -15,38 +15,11 @@ from shared.kinematics.chain import (
     arm_joints_from_instrument_pose_batch,
     flange_pose_from_arm_joints,
     instrument_pose_from_arm_joints,
+    sample_instrument_poses,
 )
-from shared.kinematics.transforms import matrix_from_axis_angle, rot_z, rotation_angle_between, transform_from
-from shared.kinematics.trocar import instrument_pose_from_joints
+from shared.kinematics.transforms import rotation_angle_between
 
 TOL = 1e-9
-
-
-def _frame_with_z(z: np.ndarray) -> np.ndarray:
-    """(N, 3, 3) rotations whose z axis is ``z`` (N, 3)."""
-    helper = np.where(np.abs(z[:, 1:2]) < 0.9, np.array([[0.0, 1.0, 0.0]]), np.array([[1.0, 0.0, 0.0]]))
-    x = np.cross(helper, z)
-    x /= np.linalg.norm(x, axis=1, keepdims=True)
-    return np.stack([x, np.cross(z, x), z], axis=-1)
-
-
-def _targets(k: ArmKinematics, n: int, seed: int) -> np.ndarray:
-    """Instrument poses whose shaft passes the port: random shaft direction in a 25 deg cone,
-    insertion, flange roll, wrist and yaw, through the instrument's forward kinematics."""
-    rng = np.random.default_rng(seed)
-    above = np.array([0.5 * k.T_0_R[0, 3], k.port[1] + 0.5, 0.5 * k.T_0_R[2, 3]])
-    u0 = (k.port - above) / np.linalg.norm(k.port - above)
-    axis = np.cross(u0, rng.normal(size=(n, 3)))
-    tilt = matrix_from_axis_angle(axis, rng.uniform(0, np.radians(25), n))
-    u = tilt @ u0
-    g = k.instrument
-    depth = rng.uniform(g.min_insertion + 0.005, 0.15, n)
-    L = k.port + depth[:, None] * u
-    R_0F = _frame_with_z(u) @ rot_z(rng.uniform(-np.pi, np.pi, n))
-    T_0_F = transform_from(R_0F, L - g.shaft_length * u)
-    wrist = rng.uniform(*g.wrist_limits, n) * 0.9
-    yaw = rng.uniform(*g.yaw_limits, n) * 0.9
-    return instrument_pose_from_joints(T_0_F, np.zeros(n), wrist, yaw, g)
 
 
 @pytest.fixture(scope="module")
@@ -74,14 +47,14 @@ def _check_chain(k: ArmKinematics, T_0_V: np.ndarray, q: np.ndarray, instrument:
 @pytest.mark.parametrize(("cell", "arm"), [("aramis", "arm1"), ("aramis", "arm3"), ("endopar", "kuka_right")])
 def test_full_chain_reproduces_10000_targets_through_the_port(cell: str, arm: str) -> None:
     k = arm_kinematics(load_cell(cell), arm)
-    T_0_V = _targets(k, 14_000, seed=hash(arm) % 1000)
+    T_0_V = sample_instrument_poses(k, 14_000, np.random.default_rng(len(arm)))
     sol = arm_joints_from_instrument_pose_batch(k, T_0_V)
     assert sol.valid.sum() >= 10_000, np.unique(sol.status, return_counts=True)
     _check_chain(k, T_0_V[sol.valid], sol.q[sol.valid], sol.instrument[sol.valid])
 
 
 def test_batch_agrees_with_the_single_pose_chain(arm1: ArmKinematics) -> None:
-    T_0_V = _targets(arm1, 300, seed=7)
+    T_0_V = sample_instrument_poses(arm1, 300, np.random.default_rng(7))
     T_0_V[5, 0, 0] = np.nan
     T_0_V[6, :3, 3] = arm1.port  # at the port: too close
     T_0_V[7, :3, 3] += np.array([0.0, -5.0, 0.0])  # beyond the shaft
@@ -106,7 +79,7 @@ def test_robot_limits_are_reported_per_pose(arm1: ArmKinematics) -> None:
         instrument=arm1.instrument,
         port=arm1.port,
     )
-    T_0_V = _targets(arm1, 50, seed=3)
+    T_0_V = sample_instrument_poses(arm1, 50, np.random.default_rng(3))
     batch = arm_joints_from_instrument_pose_batch(limited, T_0_V)
     assert np.all(batch.status == ArmStatus.JOINT_LIMIT)
     assert np.all(batch.limit_joint >= 0) and np.all(np.isnan(batch.q))
@@ -118,7 +91,7 @@ def test_eccentric_instrument_is_compensated(arm1: ArmKinematics) -> None:
     """With the eccentricity of thesis 3.3.6 known, the real (tilted) instrument still lands on target."""
     ecc = Eccentricity(dx=0.002, dy=-0.0015, length=arm1.instrument.shaft_length)
     k = ArmKinematics(robot=arm1.robot, T_0_R=arm1.T_0_R, instrument=arm1.instrument, port=arm1.port, eccentricity=ecc)
-    T_0_V = _targets(k, 2000, seed=11)
+    T_0_V = sample_instrument_poses(k, 2000, np.random.default_rng(11))
     sol = arm_joints_from_instrument_pose_batch(k, T_0_V)
     assert sol.valid.sum() > 1500
     _check_chain(k, T_0_V[sol.valid], sol.q[sol.valid], sol.instrument[sol.valid])
