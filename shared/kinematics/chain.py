@@ -21,7 +21,8 @@ from enum import IntEnum
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from shared.kinematics.calibration import Eccentricity, compensate_flange_pose, eccentricity_correction
+from shared.errors import InvalidPose
+from shared.kinematics.calibration import Eccentricity, eccentricity_correction
 from shared.kinematics.robots import (
     Branch,
     IKStatus,
@@ -128,7 +129,13 @@ class ArmBatch:
 
 
 def _robot_flange(arm: ArmKinematics, T_0_F: FloatArray) -> FloatArray:
-    T = T_0_F if arm.eccentricity is None else compensate_flange_pose(T_0_F, arm.eccentricity)
+    """``T_R_F`` to command: ``inv(T_0_R) @ T_0_F``, eccentricity compensated (thesis A.1, 3.3.6).
+
+    The compensation is :func:`compensate_flange_pose` (``T_0_F @ inv(R_corr)``) applied
+    without its input check: the batch path hands in the trocar's NaN rows, which
+    must pass through to the robot IK as INVALID instead of raising for the whole batch.
+    """
+    T = T_0_F if arm.eccentricity is None else T_0_F @ eccentricity_correction(arm.eccentricity).T
     return arm.T_R_0 @ T
 
 
@@ -165,7 +172,10 @@ def arm_joints_from_instrument_pose_batch(
 
     Never raises for a single pose's problem; each row gets a status.
     """
-    T = np.asarray(T_0_V, dtype=np.float64).reshape(-1, 4, 4)
+    T = np.asarray(T_0_V, dtype=np.float64)
+    if T.ndim < 2 or T.shape[-2:] != (4, 4):
+        raise InvalidPose(f"Expected T_0_V with shape (N, 4, 4), got {T.shape}", field="T_0_V")
+    T = T.reshape(-1, 4, 4)
     trocar = trocar_from_virtual_batch(T, arm.port, arm.instrument, jaw=jaw)
     # Rows the trocar rejected hold NaN or an out-of-range flange; the robot IK
     # flags them invalid too, and their status stays the trocar's.
