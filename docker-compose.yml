@@ -37,7 +37,9 @@ services:
       ARAMIS_FRONTEND_HOST: 0.0.0.0
       ARAMIS_FRONTEND_PORT: "8080"
     ports: ["8080:8080"]
-    depends_on: [nats, migrate]
+    depends_on:
+      nats: { condition: service_started }
+      migrate: { condition: service_completed_successfully }
 
 volumes:
   nats-data:

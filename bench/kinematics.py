@@ -12,7 +12,8 @@ so both paths solve every pose). The batch time is the best of several runs;
 the per-pose loop runs once over all poses. The trocar line pushes random instrument poses
 through the port of the ARAMIS cell's arm1 through trocar kinematics and the
 robot IK, then back through robot FK and instrument FK, and reports the worst
-tip error and the worst distance of the port from the shaft axis.
+error of the instrument tip (the end of the closed jaws, ``jaw_length`` beyond
+the finger pivot V) and the worst distance of the port from the shaft axis.
 """
 
 from __future__ import annotations
@@ -31,6 +32,7 @@ from shared.kinematics.chain import (
     sample_instrument_poses,
 )
 from shared.kinematics.robots import MELFA_RV6SL, joints_from_pose, joints_from_pose_batch, pose_from_joints
+from shared.kinematics.trocar import tip_point_from_pose
 
 N_POSES = 62_500
 
@@ -68,12 +70,14 @@ def bench_batch_ik(rng: np.random.Generator, repeats: int) -> tuple[float, float
 
 def bench_trocar(rng: np.random.Generator, n: int) -> tuple[int, float, float]:
     k = arm_kinematics(load_cell("aramis"), "arm1")
+    g = k.instrument
     T_0_V = sample_instrument_poses(k, n, rng)
     sol = arm_joints_from_instrument_pose_batch(k, T_0_V)
     ok = sol.valid
     inst = sol.instrument[ok]
     back = instrument_pose_from_arm_joints(k, sol.q[ok], inst[:, 0], inst[:, 1], inst[:, 2])
-    tip_err = float(np.max(np.linalg.norm(back[:, :3, 3] - T_0_V[ok, :3, 3], axis=1)))
+    # the tip of the closed jaws, so that an orientation error shows at the jaw's lever
+    tip_err = float(np.max(np.linalg.norm(tip_point_from_pose(back, g) - tip_point_from_pose(T_0_V[ok], g), axis=1)))
     F = flange_pose_from_arm_joints(k, sol.q[ok])
     d = k.port - F[:, :3, 3]
     z = F[:, :3, 2]

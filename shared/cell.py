@@ -13,6 +13,12 @@ error. Poses are in the basis frame 0 (thesis 3.3.3: Coin orientation, y up,
 origin at the bottom of the operating table). A robot's ``mount`` is the pose
 of its Coin-oriented mount frame R' (thesis A.1), so an upright floor robot has
 the identity orientation and a ceiling robot is turned 180 degrees about x.
+
+Each arm may carry a ``collision`` table (thesis 3.2): the safety margin of the
+wrist box, per-link box overrides (``links.link3 = { lo = [...], hi = [...] }``,
+in the link's DH frame) and the instrument's shaft and drive-box sizes. The
+per-model default boxes live in ``cells/models/<model>.toml`` and are read by
+:mod:`shared.collision.models`.
 """
 
 from __future__ import annotations
@@ -128,7 +134,7 @@ class InstrumentConfig(_Model):
 
     kind: str = Field(min_length=1, description="e.g. needle_driver, grasper, scissors, endoscope")
     shaft_length: float = Field(gt=0, description="l: flange to wrist joint L, m")
-    wrist_length: float = Field(ge=0, description="w: wrist joint L to finger pivot V, m")
+    wrist_length: float = Field(gt=0, description="w: wrist joint L to finger pivot V, m")
     jaw_length: float = Field(default=0.01, ge=0, description="finger length beyond V, m")
     roll_limits: Interval = Field(default=[-4.5, 4.5])
     wrist_limits: Interval = Field(default=[-1.57, 1.57])
@@ -144,6 +150,12 @@ class InstrumentConfig(_Model):
             _ordered(name, getattr(self, name), allow_equal=True)
         if self.min_insertion >= self.shaft_length:
             raise ValueError("min_insertion must be shorter than shaft_length")
+        # The kinematics' own checks (e.g. jaw_limits >= 0) at load time, so that the
+        # error carries the instrument's place in the file.
+        try:
+            self.geometry()
+        except ConfigError as exc:
+            raise ValueError(exc.message) from exc
         return self
 
     def geometry(self) -> InstrumentGeometry:
@@ -176,6 +188,42 @@ class BranchConfig(_Model):
         return Branch(self.shoulder, self.elbow, self.wrist)
 
 
+class LinkBoxConfig(_Model):
+    """An axis-aligned box in a link's DH frame (thesis 3.2), m."""
+
+    lo: Vec3 = Field(description="lower corner in the link frame, m")
+    hi: Vec3 = Field(description="upper corner in the link frame, m")
+
+    @model_validator(mode="after")
+    def _ordered_corners(self) -> Self:
+        for k, axis in enumerate("xyz"):
+            if not self.lo[k] < self.hi[k]:
+                raise ValueError(f"lo.{axis} = {self.lo[k]} must be below hi.{axis} = {self.hi[k]}")
+        return self
+
+
+#: Robot parts whose box a cell may override: ``base`` (DH frame 0) and ``link1`` .. ``link6``.
+LinkName = Annotated[str, Field(pattern=r"^(base|link[1-6])$")]
+
+
+class CollisionConfig(_Model):
+    """Collision model of one arm (thesis 3.2); defaults from ``cells/models/<model>.toml``."""
+
+    safety_margin: float = Field(default=0.01, ge=0, le=0.5, description="growth of the wrist box, m")
+    links: dict[LinkName, LinkBoxConfig] = Field(default_factory=dict, description="per-link box overrides")
+    shaft_diameter: float = Field(default=0.008, gt=0, le=0.1, description="instrument shaft tube, m")
+    adapter_size: Vec3 = Field(
+        default=[0.07, 0.07, 0.1], description="drive box at the flange: x, y across, z along the shaft, m"
+    )
+
+    @field_validator("adapter_size")
+    @classmethod
+    def _positive_size(cls, v: list[float]) -> list[float]:
+        if any(x <= 0 for x in v):
+            raise ValueError("every entry must be positive")
+        return v
+
+
 class ArmConfig(_Model):
     """One manipulator: robot model, mount, limits, controller, instrument and port."""
 
@@ -195,6 +243,7 @@ class ArmConfig(_Model):
     controller: ControllerConfig
     instrument: InstrumentConfig | None = None
     port: str | None = Field(default=None, description="name of the port the instrument passes")
+    collision: CollisionConfig = Field(default_factory=CollisionConfig, description="collision model (thesis 3.2)")
 
     @field_validator("model")
     @classmethod

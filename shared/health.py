@@ -1,6 +1,6 @@
 """Service heartbeats: every service announces itself on ``topics.health(name)``.
 
-The frontend (and ``aramis up``) read them to show which services are alive.
+The frontend reads them to show which services are alive.
 A service counts as alive while its last heartbeat is younger than
 ``STALE_AFTER`` heartbeat intervals.
 """

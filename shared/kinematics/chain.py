@@ -131,8 +131,8 @@ class ArmBatch:
 def _robot_flange(arm: ArmKinematics, T_0_F: FloatArray) -> FloatArray:
     """``T_R_F`` to command: ``inv(T_0_R) @ T_0_F``, eccentricity compensated (thesis A.1, 3.3.6).
 
-    The compensation is :func:`compensate_flange_pose` (``T_0_F @ inv(R_corr)``) applied
-    without its input check: the batch path hands in the trocar's NaN rows, which
+    The compensation is :func:`~shared.kinematics.calibration.compensate_flange_pose` (``T_0_F @ inv(R_corr)``),
+    applied without its input check: the batch path hands in the trocar's NaN rows, which
     must pass through to the robot IK as INVALID instead of raising for the whole batch.
     """
     T = T_0_F if arm.eccentricity is None else T_0_F @ eccentricity_correction(arm.eccentricity).T

@@ -140,7 +140,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from shared.errors import ConfigError, InvalidInput, InvalidPose, JointLimitViolation, Unreachable
-from shared.kinematics.transforms import ORTHONORMAL_TOL, FloatArray, as_transform
+from shared.kinematics.transforms import ORTHONORMAL_TOL, FloatArray, as_real, as_transform
 
 __all__ = [
     "ALL_BRANCHES",
@@ -411,7 +411,7 @@ ROBOT_MODELS: dict[str, RobotModel] = {m.name: m for m in (MELFA_RV6SL, KUKA_KR6
 
 
 def _as_joints(q: ArrayLike, name: str) -> FloatArray:
-    arr = np.asarray(q, dtype=np.float64)
+    arr = as_real(q, name, "(..., 6)")
     if arr.ndim < 1 or arr.shape[-1] != 6:
         raise InvalidInput(f"Expected {name} with shape (..., 6), got {arr.shape}", field=name)
     if not np.all(np.isfinite(arr)):
@@ -420,7 +420,7 @@ def _as_joints(q: ArrayLike, name: str) -> FloatArray:
 
 
 def _pose_shape(T_R_F: ArrayLike) -> FloatArray:
-    T = np.asarray(T_R_F, dtype=np.float64)
+    T = as_real(T_R_F, "T_R_F", "(..., 4, 4)", error=InvalidPose)
     if T.ndim < 2 or T.shape[-2:] != (4, 4):
         raise InvalidPose(f"Expected T_R_F with shape (..., 4, 4), got {T.shape}", field="T_R_F")
     return T
@@ -874,7 +874,7 @@ def joints_from_pose(
     :class:`JointLimitViolation` (reachable only beyond a limit; the message
     names the joint, 1-based, and a branch that would be valid, if any).
     """
-    T = np.asarray(T_R_F, dtype=np.float64)
+    T = as_real(T_R_F, "T_R_F", "(4, 4)", error=InvalidPose)
     if T.shape != (4, 4):
         raise InvalidPose(f"Expected T_R_F with shape (4, 4), got {T.shape}", field="T_R_F")
     br = None if branch is None else _check_branch(branch)
@@ -927,7 +927,7 @@ def all_joints_from_pose(
     empty list when no branch is valid; raises :class:`InvalidPose` for input
     that is not a finite rigid 4x4 transform.
     """
-    T = np.asarray(T_R_F, dtype=np.float64)
+    T = as_real(T_R_F, "T_R_F", "(4, 4)", error=InvalidPose)
     if T.shape != (4, 4):
         raise InvalidPose(f"Expected T_R_F with shape (4, 4), got {T.shape}", field="T_R_F")
     # one kernel call over eight copies of the pose, one per branch

@@ -28,7 +28,7 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from shared.errors import InvalidPose
+from shared.errors import InvalidInput, InvalidPose
 
 FloatArray = NDArray[np.float64]
 
@@ -46,7 +46,7 @@ def as_transform(T: ArrayLike, name: str = "T", *, tol: float = ORTHONORMAL_TOL)
     ``(..., 4, 4)``, a value is NaN or infinite, the rotation part is not
     orthonormal with determinant +1, or the last row is not ``[0, 0, 0, 1]``.
     """
-    A = _real_array(T, name, "(..., 4, 4)")
+    A = as_real(T, name, "(..., 4, 4)", error=InvalidPose)
     if A.ndim < 2 or A.shape[-2:] != (4, 4):
         raise InvalidPose(f"Expected {name} with shape (..., 4, 4), got {A.shape}", field=name)
     if not np.all(np.isfinite(A)):
@@ -59,7 +59,7 @@ def as_transform(T: ArrayLike, name: str = "T", *, tol: float = ORTHONORMAL_TOL)
 
 def as_rotation(R: ArrayLike, name: str = "R", *, tol: float = ORTHONORMAL_TOL) -> FloatArray:
     """Validate a rotation matrix (or batch) and return it as float64."""
-    A = _real_array(R, name, "(..., 3, 3)")
+    A = as_real(R, name, "(..., 3, 3)", error=InvalidPose)
     if A.ndim < 2 or A.shape[-2:] != (3, 3):
         raise InvalidPose(f"Expected {name} with shape (..., 3, 3), got {A.shape}", field=name)
     if not np.all(np.isfinite(A)):
@@ -68,17 +68,20 @@ def as_rotation(R: ArrayLike, name: str = "R", *, tol: float = ORTHONORMAL_TOL) 
     return A
 
 
-def _real_array(x: ArrayLike, name: str, shape: str) -> FloatArray:
-    # np.asarray(x, dtype=float) raises a bare ValueError, which names no input,
-    # for ragged or non-numeric input, and drops the imaginary part of complex
-    # input with no more than a warning.
+def as_real(x: ArrayLike, name: str, shape: str, *, error: type[InvalidInput] = InvalidInput) -> FloatArray:
+    """``x`` as a float64 array, or ``error`` naming ``name`` and the expected ``shape`` (text).
+
+    ``np.asarray(x, dtype=float)`` raises a bare ValueError, which names no input, for
+    ragged or non-numeric input, and drops the imaginary part of complex input with no
+    more than a warning. Shape and finiteness are the caller's to check.
+    """
     try:
         A = np.asarray(x)
         if A.dtype.kind in "cSUVMm":
             raise TypeError(f"dtype {A.dtype}")
         out: FloatArray = A.astype(np.float64, copy=False)
     except (TypeError, ValueError) as exc:
-        raise InvalidPose(f"Expected {name} as real numbers with shape {shape}, got {exc}", field=name) from exc
+        raise error(f"Expected {name} as real numbers with shape {shape}, got {exc}", field=name) from exc
     return out
 
 
@@ -103,7 +106,7 @@ def rotation_error(R: ArrayLike) -> FloatArray:
 
 def as_points(p: ArrayLike, name: str = "p") -> FloatArray:
     """Validate a point or batch of points ``(..., 3)``."""
-    A = _real_array(p, name, "(..., 3)")
+    A = as_real(p, name, "(..., 3)", error=InvalidPose)
     if A.ndim < 1 or A.shape[-1] != 3:
         raise InvalidPose(f"Expected {name} with shape (..., 3), got {A.shape}", field=name)
     if not np.all(np.isfinite(A)):

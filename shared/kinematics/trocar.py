@@ -144,6 +144,7 @@ from shared.kinematics.transforms import (
     ORTHONORMAL_TOL,
     FloatArray,
     as_points,
+    as_real,
     as_transform,
     fixed_yzx_from_matrix,
     matrix_from_euler_zyx,
@@ -326,7 +327,7 @@ class TrocarSolution:
 
 
 def _finite_angles(value: ArrayLike, name: str) -> FloatArray:
-    a = np.asarray(value, dtype=np.float64)
+    a = as_real(value, name, "(...)")
     if not np.all(np.isfinite(a)):
         raise InvalidInput(f"{name} contains NaN or infinite values", field=name)
     return a
@@ -599,14 +600,14 @@ def trocar_from_virtual_batch(
     Raises only for wrong shapes; each pose's problems go to ``status`` / ``valid``
     and do not affect the other rows.
     """
-    T = np.asarray(T_0_V, dtype=np.float64)
+    T = as_real(T_0_V, "T_0_V", "(..., 4, 4)", error=InvalidPose)
     if T.ndim < 2 or T.shape[-2:] != (4, 4):
         raise InvalidPose(f"Expected T_0_V with shape (..., 4, 4), got {T.shape}", field="T_0_V")
-    P = np.asarray(port, dtype=np.float64)
+    P = as_real(port, "port", "(3,) or (..., 3)", error=InvalidPose)
     if P.ndim < 1 or P.shape[-1] != 3:
         raise InvalidPose(f"Expected port with shape (3,) or (..., 3), got {P.shape}", field="port")
-    j = np.asarray(geometry.jaw_limits[0] if jaw is None else jaw, dtype=np.float64)
-    h = None if roll_hint is None else np.asarray(roll_hint, dtype=np.float64)
+    j = as_real(geometry.jaw_limits[0] if jaw is None else jaw, "jaw", "(...)")
+    h = None if roll_hint is None else as_real(roll_hint, "roll_hint", "(...)")
     shapes = {"T_0_V": T.shape[:-2], "port": P.shape[:-1], "jaw": j.shape}
     if h is not None:
         shapes["roll_hint"] = h.shape
@@ -648,21 +649,21 @@ def trocar_from_virtual(
     the wrist length of the port or the insertion depth is out of range, and
     :class:`JointLimitViolation` naming the instrument joint beyond its limits.
     """
-    T = np.asarray(T_0_V, dtype=np.float64)
+    T = as_real(T_0_V, "T_0_V", "(4, 4)", error=InvalidPose)
     if T.shape != (4, 4):
         raise InvalidPose(f"Expected T_0_V with shape (4, 4), got {T.shape}", field="T_0_V")
     T = as_transform(T, "T_0_V")
-    P = np.asarray(port, dtype=np.float64)
+    P = as_real(port, "port", "(3,)", error=InvalidPose)
     if P.shape != (3,):
         raise InvalidPose(f"Expected port with shape (3,), got {P.shape}", field="port")
     P = as_points(P, "port")
     j = geometry.jaw_limits[0] if jaw is None else jaw
-    j_arr = np.asarray(j, dtype=np.float64)
+    j_arr = as_real(j, "jaw", "()")
     if j_arr.shape != () or not np.isfinite(j_arr):
         raise InvalidInput(f"jaw must be a finite number, got {jaw!r}", field="jaw")
     h_arr: FloatArray | None = None
     if roll_hint is not None:
-        h_arr = np.asarray(roll_hint, dtype=np.float64)
+        h_arr = as_real(roll_hint, "roll_hint", "()")
         if h_arr.shape != () or not np.isfinite(h_arr):
             raise InvalidInput(f"roll_hint must be a finite number, got {roll_hint!r}", field="roll_hint")
     sol = _solve(T, P, j_arr, h_arr, np.zeros((), dtype=np.bool_), geometry)

@@ -18,6 +18,7 @@ from collections.abc import AsyncIterator, Awaitable, Callable, Iterator
 from pathlib import Path
 
 import nats
+import nats.errors
 import pytest
 from nats.js.api import StorageType
 from pydantic import BaseModel
@@ -512,10 +513,10 @@ async def test_a_failing_handler_does_not_end_the_subscription(ext_bus: Bus) -> 
 
 async def test_request_without_responders_is_a_comms_timeout(ext_bus: Bus) -> None:
     subject = f"test.none.{uuid.uuid4().hex}"
-    started = time.monotonic()
     with pytest.raises(CommsTimeout) as info:
         await ext_bus.request_model(subject, Ping(seq=1), Pong, timeout=5)
-    assert time.monotonic() - started < 2.0  # the server says "no responders" instead of letting it time out
+    # the server says "no responders" instead of letting the request time out
+    assert isinstance(info.value.__cause__, nats.errors.NoRespondersError)
     assert subject in str(info.value)
 
 

@@ -95,6 +95,8 @@ def test_configured_limits_and_branch_reach_the_model() -> None:
     ("mutate", "field"),
     [
         (lambda d: d["arms"][0]["instrument"].update(shaft_length=-0.1), "arms[0].instrument.shaft_length"),
+        (lambda d: d["arms"][0]["instrument"].update(wrist_length=0.0), "arms[0].instrument.wrist_length"),
+        (lambda d: d["arms"][0]["instrument"].update(jaw_limits=[-0.1, 1.0]), "arms[0].instrument"),
         (lambda d: d["arms"][0].update(model="puma560"), "arms[0].model"),
         (lambda d: d["arms"][0].update(port="nowhere"), "<root>"),
         (lambda d: d["arms"][0]["controller"].update(port=70000), "arms[0].controller.port"),

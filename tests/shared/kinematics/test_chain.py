@@ -98,3 +98,22 @@ def test_eccentric_instrument_is_compensated(arm1: ArmKinematics) -> None:
     # The commanded flange differs from the ideal one: the compensation is not a no-op.
     plain = arm_joints_from_instrument_pose_batch(arm1, T_0_V[sol.valid])
     assert np.max(np.abs(plain.q - sol.q[sol.valid])) > 1e-4
+
+
+def test_eccentric_batch_flags_bad_rows_instead_of_raising(arm1: ArmKinematics) -> None:
+    ecc = Eccentricity(dx=0.002, dy=-0.0015, length=arm1.instrument.shaft_length)
+    k = ArmKinematics(robot=arm1.robot, T_0_R=arm1.T_0_R, instrument=arm1.instrument, port=arm1.port, eccentricity=ecc)
+    T_0_V = sample_instrument_poses(k, 20, np.random.default_rng(12))
+    T_0_V[3, 0, 0] = np.nan
+    T_0_V[4, :3, 3] = k.port  # at the port: too close
+    batch = arm_joints_from_instrument_pose_batch(k, T_0_V)
+    assert batch.status[3] == ArmStatus.INVALID
+    assert batch.status[4] == ArmStatus.TOO_CLOSE_TO_PORT
+    for i in np.flatnonzero(batch.valid):
+        np.testing.assert_allclose(arm_joints_from_instrument_pose(k, T_0_V[i]).q, batch.q[i], atol=1e-12)
+
+
+def test_batch_rejects_a_wrong_shape(arm1: ArmKinematics) -> None:
+    with pytest.raises(InvalidPose, match=r"Expected T_0_V with shape \(N, 4, 4\), got \(3, 8, 2\)") as err:
+        arm_joints_from_instrument_pose_batch(arm1, np.zeros((3, 8, 2)))
+    assert err.value.field == "T_0_V"

@@ -689,3 +689,15 @@ def test_custom_model_and_with_limits() -> None:
         MELFA_RV6SL.with_limits(np.zeros((6, 2)))
     with pytest.raises(ValueError, match="read-only"):
         MELFA_RV6SL.a[0] = 1.0
+
+
+@pytest.mark.parametrize("bad", [[[1.0, 2.0], [3.0]], np.eye(4) * 1j, [["a"] * 4] * 4])
+def test_non_numeric_input_names_the_argument(bad: object) -> None:
+    with pytest.raises(InvalidPose, match="T_R_F as real numbers") as err:
+        joints_from_pose(MELFA_RV6SL, bad)  # type: ignore[arg-type]
+    assert err.value.field == "T_R_F"
+    with pytest.raises(InvalidPose, match="T_R_F as real numbers"):
+        joints_from_pose_batch(MELFA_RV6SL, bad)  # type: ignore[arg-type]
+    with pytest.raises(InvalidInput, match="q as real numbers") as err_q:
+        pose_from_joints(MELFA_RV6SL, ["a"] * 6)
+    assert err_q.value.field == "q"

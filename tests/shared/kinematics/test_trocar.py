@@ -596,3 +596,16 @@ def test_stylus_to_flange_pipeline() -> None:
     T_0_V = virtual_from_stylus(T_P_Y, T_0_P, offset_0=np.array([0.02, 0.01, 0.0]))
     sol = trocar_from_virtual(T_0_V, port, GEOM)
     _assert_reproduces(sol, {"T_0_V": T_0_V, "port": port}, GEOM)
+
+
+def test_non_numeric_input_names_the_argument() -> None:
+    T, P = _one_target()
+    with pytest.raises(InvalidPose, match="T_0_V as real numbers") as e:
+        trocar_from_virtual([[1.0, 2.0], [3.0]], P, GEOM)  # type: ignore[arg-type]
+    assert e.value.field == "T_0_V"
+    with pytest.raises(InvalidPose, match="port as real numbers") as e:
+        trocar_from_virtual_batch(T, "abc", GEOM)
+    assert e.value.field == "port"
+    with pytest.raises(InvalidInput, match="roll as real numbers") as ei:
+        instrument_pose_from_joints(np.eye(4), "r", 0.0, 0.0, GEOM)
+    assert ei.value.field == "roll"
