@@ -1,0 +1,483 @@
+"""Virtual obstacles: grid cells the instrument cannot visit without a collision (thesis 5.7.5).
+
+The 2-D primitives are generalized by a fluid simulation on a grid placed in
+3-D space (thesis 5.7). A cell whose positions would make some part of the
+cell collide, or which the instrument cannot reach at all, must be an obstacle
+for the fluid ("virtual obstacle"). As the thesis does, each cell is divided
+into ``s x s`` subcells (5 x 5 in the thesis), the instrument is put at the
+3-D position of every subcell, the trocar kinematics and the robot's inverse
+kinematics give the arm's joints, and the arm's boxes are checked against the
+other arms (at their fixed postures), the scene and the arm itself (thesis 3.2).
+A cell is an obstacle when any of its subcells collides or cannot be reached.
+
+Choices
+-------
+* The point put on a subcell is the finger pivot V, the origin of the virtual
+  instrument frame the trocar kinematics takes (thesis 3.3.4).
+* The thesis sets only the 3-D position of each subcell. The orientation is by
+  default the straight instrument along its shaft: ``R_0V = R_0I``, the initial
+  shaft frame of thesis 3.3.4 (``x`` along ``P -> V``, ``y`` parallel to the
+  xy0-plane), which gives wrist and yaw 0 and the roll that frame implies.
+  ``orientation`` may instead fix one rotation ``(3, 3)`` for every subcell.
+* Subcell centres: cell ``(i, j)``, subcell ``(a, b)`` lies at
+  ``origin + ((i + (a + 1/2)/s) u + (j + (b + 1/2)/s) v) cell_size``; ``origin``
+  is the outer corner of cell ``(0, 0)``, ``i`` runs along ``u``, ``j`` along ``v``.
+* Reasons. Each subcell gets the first failure of the pipeline (trocar:
+  INSERTION (also V too close to the port), INSTRUMENT_LIMIT; robot:
+  UNREACHABLE, JOINT_LIMIT; then COLLISION), a cell the most important of its
+  subcells' reasons in the order COLLISION, UNREACHABLE, JOINT_LIMIT,
+  INSTRUMENT_LIMIT, INSERTION.
+* Post-processing for the fluid solver. The thesis asks that "all obstacle
+  cells need at least two direct neighbors". The scheme of Griebel, Dornseifer
+  and Neunhoeffer (NaSt2D, *Numerical Simulation in Fluid Dynamics*, 1998),
+  which the fluid worker follows, is stricter: an obstacle cell may have at
+  most two fluid neighbours, and not two opposite ones (fluid to the north and
+  the south, or to the east and the west), so single cells and walls one cell
+  thick are not representable. Since at most two neighbours, not opposite,
+  implies no opposite pair and every cell with three or four fluid neighbours
+  has an opposite pair, the rule is "no obstacle cell between two fluid cells
+  on one axis"; it implies the thesis' condition. :func:`grow_to_nast2d` fixes
+  violations only by growing the obstacle, never by removing one: an obstacle
+  cell with fluid on both sides in ``v`` turns its ``+v`` neighbour into an
+  obstacle, one with fluid on both sides in ``u`` its ``+u`` neighbour, until
+  nothing changes (obstacles only grow on a finite grid, so this terminates).
+  A single cell becomes a 2 x 2 block, a one-cell wall a two-cell wall. The
+  outer boundary of the grid counts as wall. Grown cells get the reason GROWN.
+* Speed. The arm's boxes for all positions come from one batched chain; the
+  other arms' boxes are computed once. The broad phase runs per position: the
+  arm's AABB against each other arm's AABB and each scene object's, then each
+  of the arm's boxes against the other arm's AABB and against its single
+  boxes; only the surviving (position, box, box) triples reach the OBB test,
+  one vectorized call per (other arm, arm part) and per self pair. Positions
+  the kinematics rejected are not collision-checked. The CPU path is the
+  product; there is no GPU path.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from enum import IntEnum
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from shared.cell import CellConfig, arm_kinematics
+from shared.collision.models import (
+    Backend,
+    CellCollisionModel,
+    _arm_aabbs,
+    _Chain,
+    _check_backend,
+    _narrow,
+    _overlap,
+    _Parts,
+    _scene_aabb,
+    _scene_narrow,
+    _world_boxes,
+)
+from shared.collision.scene import Scene
+from shared.errors import InvalidInput
+from shared.kinematics.chain import ArmStatus, arm_joints_from_instrument_pose_batch
+from shared.kinematics.transforms import FloatArray, as_rotation
+
+__all__ = [
+    "ObstacleReason",
+    "SimulationGrid",
+    "VirtualObstacleMap",
+    "grow_to_nast2d",
+    "nast2d_violations",
+    "virtual_obstacles",
+]
+
+
+class ObstacleReason(IntEnum):
+    """Why a cell (or subcell) is an obstacle."""
+
+    FREE = 0
+    COLLISION = 1
+    UNREACHABLE = 2
+    JOINT_LIMIT = 3
+    INSTRUMENT_LIMIT = 4
+    INSERTION = 5
+    GROWN = 6
+
+
+_FROM_ARM = {
+    ArmStatus.OK: ObstacleReason.FREE,
+    ArmStatus.INVALID: ObstacleReason.UNREACHABLE,
+    ArmStatus.TOO_CLOSE_TO_PORT: ObstacleReason.INSERTION,
+    ArmStatus.INSERTION: ObstacleReason.INSERTION,
+    ArmStatus.INSTRUMENT_LIMIT: ObstacleReason.INSTRUMENT_LIMIT,
+    ArmStatus.UNREACHABLE: ObstacleReason.UNREACHABLE,
+    ArmStatus.JOINT_LIMIT: ObstacleReason.JOINT_LIMIT,
+}
+#: Rank of each reason when a cell's subcells disagree (higher wins); index = reason code.
+_RANK = np.array([0, 5, 4, 3, 2, 1, 0], dtype=np.int8)
+_BY_RANK = np.array(
+    [
+        ObstacleReason.FREE,
+        ObstacleReason.INSERTION,
+        ObstacleReason.INSTRUMENT_LIMIT,
+        ObstacleReason.JOINT_LIMIT,
+        ObstacleReason.UNREACHABLE,
+        ObstacleReason.COLLISION,
+    ],
+    dtype=np.int8,
+)
+
+
+# --------------------------------------------------------------------------- the grid
+
+
+def _vector(value: ArrayLike, name: str) -> FloatArray:
+    arr = np.asarray(value, dtype=np.float64)
+    if arr.shape != (3,):
+        raise InvalidInput(f"Expected {name} with shape (3,), got {arr.shape}", field=name)
+    if not np.all(np.isfinite(arr)):
+        raise InvalidInput(f"{name} contains NaN or infinite values", field=name)
+    return arr
+
+
+def _count(value: object, name: str) -> int:
+    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or int(value) < 1:
+        raise InvalidInput(f"{name} must be an integer >= 1, got {value!r}", field=name)
+    return int(value)
+
+
+@dataclass(frozen=True)
+class SimulationGrid:
+    """A 2-D simulation grid placed in 3-D (thesis 5.7.5: "the grid is already transformed").
+
+    origin    : (3,) outer corner of cell (0, 0) in frame 0, m
+    axis_u    : (3,) unit vector along the cell index i
+    axis_v    : (3,) unit vector along the cell index j, orthogonal to axis_u
+    cell_size : edge of a cell, m
+    nx, ny    : cells along u and v, >= 1
+    subcells  : s, each cell has s x s subcells (thesis: 5)
+    """
+
+    origin: FloatArray
+    axis_u: FloatArray
+    axis_v: FloatArray
+    cell_size: float
+    nx: int
+    ny: int
+    subcells: int = 5
+
+    def __post_init__(self) -> None:
+        o = _vector(self.origin, "origin")
+        u = _vector(self.axis_u, "axis_u")
+        v = _vector(self.axis_v, "axis_v")
+        for name, a in (("axis_u", u), ("axis_v", v)):
+            if abs(float(np.linalg.norm(a)) - 1.0) > 1e-9:
+                raise InvalidInput(f"{name} must be a unit vector, its length is {np.linalg.norm(a):.6g}", field=name)
+        if abs(float(u @ v)) > 1e-9:
+            raise InvalidInput(f"axis_v must be orthogonal to axis_u, their dot product is {u @ v:.3g}", field="axis_v")
+        size = float(self.cell_size)
+        if not np.isfinite(size) or size <= 0.0:
+            raise InvalidInput(f"cell_size must be a positive length in m, got {self.cell_size!r}", field="cell_size")
+        object.__setattr__(self, "origin", o)
+        object.__setattr__(self, "axis_u", u)
+        object.__setattr__(self, "axis_v", v)
+        object.__setattr__(self, "cell_size", size)
+        object.__setattr__(self, "nx", _count(self.nx, "nx"))
+        object.__setattr__(self, "ny", _count(self.ny, "ny"))
+        object.__setattr__(self, "subcells", _count(self.subcells, "subcells"))
+
+    @property
+    def shape(self) -> tuple[int, int]:
+        return (self.nx, self.ny)
+
+    def subcell_centres(self) -> FloatArray:
+        """Centres of all subcells in frame 0, shape ``(nx s, ny s, 3)`` (module docstring)."""
+        s = self.subcells
+        step = self.cell_size / s
+        a = (np.arange(self.nx * s) + 0.5) * step
+        b = (np.arange(self.ny * s) + 0.5) * step
+        out: FloatArray = self.origin + a[:, None, None] * self.axis_u + b[None, :, None] * self.axis_v
+        return out
+
+    def cell_centres(self) -> FloatArray:
+        """Centres of the cells in frame 0, shape ``(nx, ny, 3)``."""
+        a = (np.arange(self.nx) + 0.5) * self.cell_size
+        b = (np.arange(self.ny) + 0.5) * self.cell_size
+        out: FloatArray = self.origin + a[:, None, None] * self.axis_u + b[None, :, None] * self.axis_v
+        return out
+
+
+# --------------------------------------------------------------------------- post-processing
+
+
+def nast2d_violations(mask: ArrayLike) -> tuple[NDArray[np.bool_], NDArray[np.bool_]]:
+    """Obstacle cells with fluid on both sides along v (first) and along u (second), each ``(nx, ny)``.
+
+    mask : (nx, ny) bool, True = obstacle; the outside of the grid counts as wall.
+    """
+    obst = np.asarray(mask, dtype=bool)
+    fluid = ~np.pad(obst, 1, constant_values=True)
+    along_v = obst & fluid[1:-1, 2:] & fluid[1:-1, :-2]
+    along_u = obst & fluid[2:, 1:-1] & fluid[:-2, 1:-1]
+    return along_v, along_u
+
+
+def grow_to_nast2d(mask: ArrayLike) -> NDArray[np.bool_]:
+    """The smallest growth (by the rule of the module docstring) of ``mask`` that NaSt2D accepts.
+
+    mask : (nx, ny) bool, True = obstacle; returns a new (nx, ny) bool array that contains ``mask``.
+    """
+    obst = np.array(mask, dtype=bool)
+    if obst.ndim != 2:
+        raise InvalidInput(f"Expected mask with shape (nx, ny), got {obst.shape}", field="mask")
+    while True:
+        along_v, along_u = nast2d_violations(obst)
+        if not (along_v.any() or along_u.any()):
+            return obst
+        # both neighbours are fluid and inside the grid (the outside is wall), so the shifts stay in range
+        obst[:, 1:] |= along_v[:, :-1]
+        obst[1:, :] |= along_u[:-1, :]
+
+
+# --------------------------------------------------------------------------- the map
+
+
+@dataclass(frozen=True)
+class VirtualObstacleMap:
+    """Virtual obstacles of one grid (thesis 5.7.5), for the fluid solver and for display.
+
+    mask           : (nx, ny) bool, True = obstacle (after post-processing)
+    reason         : (nx, ny) int8 :class:`ObstacleReason` per cell (GROWN for cells added by post-processing)
+    subcell_reason : (nx s, ny s) int8 reason per subcell, before post-processing
+    grown          : (nx, ny) bool, cells added by post-processing
+    hit            : (i, j) -> names of what the arm's parts hit in that cell ("arm2/link3", "scene/liver")
+    pairs          : (i, j) -> the colliding pairs (arm part, other part)
+    counts         : reason name -> number of cells
+    timings        : stage -> seconds (poses, kinematics, boxes, broad, narrow, post)
+    """
+
+    mask: NDArray[np.bool_]
+    reason: NDArray[np.int8]
+    subcell_reason: NDArray[np.int8]
+    grown: NDArray[np.bool_]
+    hit: dict[tuple[int, int], tuple[str, ...]]
+    pairs: dict[tuple[int, int], tuple[tuple[str, str], ...]]
+    counts: dict[str, int]
+    timings: dict[str, float] = field(default_factory=dict)
+
+
+def _orientations(grid: SimulationGrid, X: FloatArray, port: FloatArray, orientation: ArrayLike | None) -> FloatArray:
+    """Virtual instrument poses ``(M, 4, 4)`` at the subcell centres ``X`` (M, 3) (module docstring)."""
+    M = X.shape[0]
+    T = np.zeros((M, 4, 4))
+    T[:, 3, 3] = 1.0
+    T[:, :3, 3] = X
+    if orientation is not None:
+        T[:, :3, :3] = as_rotation(orientation, "orientation").reshape(3, 3)
+        return T
+    d = X - port
+    # thesis 3.3.4 fig. 3.13: R_0I = Rz(theta) Ry(-phi), theta = atan2(dy, dx), phi = atan2(dz, dxy),
+    # written out on its columns: x = d/|d|, y = (-s_theta, c_theta, 0), z = x cross y
+    dxy = np.hypot(d[:, 0], d[:, 1])
+    n = np.hypot(dxy, d[:, 2])
+    flat = dxy > 0.0  # atan2(0, 0) = 0: theta = 0 straight above or below the port
+    ct = np.where(flat, d[:, 0] / np.where(flat, dxy, 1.0), 1.0)
+    st = np.where(flat, d[:, 1] / np.where(flat, dxy, 1.0), 0.0)
+    n_safe = np.where(n > 0.0, n, 1.0)  # V on the port: rejected by the trocar kinematics anyway
+    cp, sp = np.where(n > 0.0, dxy / n_safe, 1.0), d[:, 2] / n_safe
+    T[:, 0, 0], T[:, 1, 0], T[:, 2, 0] = ct * cp, st * cp, sp
+    T[:, 0, 1], T[:, 1, 1] = -st, ct
+    T[:, 0, 2], T[:, 1, 2], T[:, 2, 2] = -ct * sp, -st * sp, cp
+    return T
+
+
+@dataclass
+class _Hits:
+    pos: list[NDArray[np.intp]] = field(default_factory=list)  # row into the valid positions
+    part: list[NDArray[np.intp]] = field(default_factory=list)  # global part index of the arm's part
+    other: list[NDArray[np.intp]] = field(default_factory=list)  # index into the other names
+
+    def add(self, pos: NDArray[np.intp], part: NDArray[np.intp], other: NDArray[np.intp]) -> None:
+        if pos.size:
+            self.pos.append(pos)
+            self.part.append(part)
+            self.other.append(other)
+
+    def arrays(self) -> tuple[NDArray[np.intp], NDArray[np.intp], NDArray[np.intp]]:
+        if not self.pos:
+            e = np.zeros(0, dtype=np.intp)
+            return e, e, e
+        return np.concatenate(self.pos), np.concatenate(self.part), np.concatenate(self.other)
+
+
+def virtual_obstacles(
+    cell: CellConfig,
+    arm: str,
+    grid: SimulationGrid,
+    postures: Mapping[str, tuple[ArrayLike, ArrayLike | None]],
+    scene: Scene | None = None,
+    *,
+    model: CellCollisionModel | None = None,
+    orientation: ArrayLike | None = None,
+    backend: Backend = "numpy",
+) -> VirtualObstacleMap:
+    """Virtual obstacles for the instrument of ``arm`` moving on ``grid`` (thesis 5.7.5).
+
+    cell        : the cell (the arm's robot, base, instrument and port)
+    arm         : name of the arm whose instrument moves on the grid
+    grid        : the grid in frame 0
+    postures    : the other arms' fixed postures, name -> (q (6,), instrument joints (3,)/(4,) or None);
+                  arms left out are not checked
+    scene       : objects in the cell ("scene/<name>")
+    model       : the cell's collision model (built from ``cell`` when None)
+    orientation : (3, 3) fixed instrument rotation ``R_0V`` for every subcell; default: straight along the shaft
+    backend     : "numpy" or "fcl" for the narrow phase
+    """
+    be = _check_backend(backend)
+    times: dict[str, float] = {}
+    t0 = time.perf_counter()
+    if model is None:
+        model = CellCollisionModel.from_cell(cell)
+    k = model._arm_index(arm, field="arm")
+    if arm in postures:
+        raise InvalidInput(
+            f"postures: {arm!r} is the arm on the grid; give only the other arms", field=f"postures[{arm}]"
+        )
+    kin = arm_kinematics(cell, arm)
+    s, nx, ny = grid.subcells, grid.nx, grid.ny
+    X = grid.subcell_centres().reshape(-1, 3)
+    T_0_V = _orientations(grid, X, kin.port, orientation)
+    t1 = time.perf_counter()
+    times["poses"] = t1 - t0
+
+    sol = arm_joints_from_instrument_pose_batch(kin, T_0_V)
+    sub = np.zeros(X.shape[0], dtype=np.int8)
+    for status, code in _FROM_ARM.items():
+        sub[sol.status == status] = code
+    valid = np.flatnonzero(sol.valid)
+    t2 = time.perf_counter()
+    times["kinematics"] = t2 - t1
+
+    # the arm's boxes at every reachable position; the others' once
+    arm_parts = _Parts.of([model.arms[k]])
+    q = sol.q[valid]
+    inst = sol.instrument[valid]
+    frames = _Chain.of([model.arms[k]]).frames(q[:, None, :], inst[:, None, 0], inst[:, None, 1])
+    moving = _world_boxes(frames, arm_parts)  # (Pa, 3, N)
+    fixed, given = model._cell_boxes(postures)  # (P, 3)
+    mlo, mhi = (m[0] for m in _arm_aabbs(moving, arm_parts))  # (3, N)
+    flo, fhi = _arm_aabbs(fixed, model._parts)  # (A, 3)
+    t3 = time.perf_counter()
+    times["boxes"] = t3 - t2
+
+    names = model._parts.names
+    base = int(model._parts.starts[k])
+    other_names: list[str] = list(names)
+    hits = _Hits()
+    narrow = 0.0
+    table = model._pairs
+    for b, other in enumerate(model.arms):
+        if b == k:
+            sel = table.self_pair & (table.arm_i == k)
+            for i0, j0 in zip((table.i[sel] - base).tolist(), (table.j[sel] - base).tolist(), strict=True):
+                pos = np.flatnonzero(_overlap(moving.lo[i0], moving.hi[i0], moving.lo[j0], moving.hi[j0], axis=0))
+                if pos.size == 0:
+                    continue
+                tn = time.perf_counter()
+                i, j = np.full(pos.size, i0), np.full(pos.size, j0)
+                hit = _narrow(moving.take(i, pos), moving.take(j, pos), be)
+                hits.add(pos[hit], i[hit] + base, j[hit] + base)
+                narrow += time.perf_counter() - tn
+            continue
+        if not given[b]:
+            continue
+        # thesis 3.2: the robots' AABBs first
+        near = np.flatnonzero(_overlap(mlo, mhi, flo[b][:, None], fhi[b][:, None], axis=0))
+        if near.size == 0:
+            continue
+        ob = int(model._parts.starts[b])
+        nb = len(other.parts)
+        olo, ohi = fixed.lo[ob : ob + nb, :, None], fixed.hi[ob : ob + nb, :, None]  # (nb, 3, 1)
+        # each arm box against the other arm's AABB, then against each of its boxes
+        m_ok = _overlap(moving.lo[:, :, near], moving.hi[:, :, near], flo[b][:, None], fhi[b][:, None], axis=1)
+        for i0 in range(len(arm_parts.names)):
+            pos = near[m_ok[i0]]
+            if pos.size == 0:
+                continue
+            lo_i, hi_i = moving.lo[i0][:, pos], moving.hi[i0][:, pos]
+            j, r = np.nonzero(_overlap(lo_i[None], hi_i[None], olo, ohi, axis=1))  # (nb, n)
+            if r.size == 0:
+                continue
+            tn = time.perf_counter()
+            i, p_ = np.full(r.size, i0), pos[r]
+            hit = _narrow(moving.take(i, p_), fixed.take(j + ob), be)
+            hits.add(p_[hit], i[hit] + base, j[hit] + ob)
+            narrow += time.perf_counter() - tn
+    if scene is not None:
+        for obj in scene.objects:
+            other_names.append(f"scene/{obj.name}")
+            slo, shi = (v[:, None] for v in _scene_aabb(obj))
+            near = np.flatnonzero(_overlap(mlo, mhi, slo, shi, axis=0))
+            i, r = np.nonzero(_overlap(moving.lo[:, :, near], moving.hi[:, :, near], slo, shi, axis=1))
+            pos = near[r]
+            tn = time.perf_counter()
+            if pos.size:
+                hit = _scene_narrow(obj, moving.take(i, pos), be)
+                hits.add(pos[hit], i[hit] + base, np.full(int(hit.sum()), len(other_names) - 1, dtype=np.intp))
+            narrow += time.perf_counter() - tn
+    t4 = time.perf_counter()
+    times["broad"] = t4 - t3 - narrow
+    times["narrow"] = narrow
+
+    hit_pos, hit_part, hit_other = hits.arrays()
+    flat = valid[hit_pos]  # subcell index
+    sub[flat] = ObstacleReason.COLLISION
+    sub2 = sub.reshape(nx * s, ny * s)
+    ranks = _RANK[sub2].reshape(nx, s, ny, s).max(axis=(1, 3))
+    reason = _BY_RANK[ranks]
+    raw = reason != ObstacleReason.FREE
+    mask = grow_to_nast2d(raw)
+    grown = mask & ~raw
+    reason = np.where(grown, np.int8(ObstacleReason.GROWN), reason).astype(np.int8)
+    hit_map, pair_map = _hit_tables(flat, hit_part, hit_other, ny, s, names, other_names)
+    counts = {code.name: int(np.count_nonzero(reason == code)) for code in ObstacleReason}
+    times["post"] = time.perf_counter() - t4
+    return VirtualObstacleMap(
+        mask=mask,
+        reason=reason,
+        subcell_reason=sub2,
+        grown=grown,
+        hit=hit_map,
+        pairs=pair_map,
+        counts=counts,
+        timings=times,
+    )
+
+
+def _hit_tables(
+    flat: NDArray[np.intp],
+    part: NDArray[np.intp],
+    other: NDArray[np.intp],
+    ny: int,
+    s: int,
+    names: tuple[str, ...],
+    other_names: list[str],
+) -> tuple[dict[tuple[int, int], tuple[str, ...]], dict[tuple[int, int], tuple[tuple[str, str], ...]]]:
+    """Per cell: the names the arm hit, and the colliding pairs."""
+    if flat.size == 0:
+        return {}, {}
+    ci = (flat // (ny * s)) // s
+    cj = (flat % (ny * s)) // s
+    cell_id = ci * ny + cj
+    # one row per distinct (cell, part, other): a few per colliding cell
+    n_other = len(other_names)
+    n_part = len(names)
+    key = np.unique((cell_id * n_part + part) * n_other + other)
+    c_all, rest = np.divmod(key, n_part * n_other)
+    p_all, o_all = np.divmod(rest, n_other)
+    pairs: dict[tuple[int, int], set[tuple[str, str]]] = {}
+    for c, p, o in zip(c_all.tolist(), p_all.tolist(), o_all.tolist(), strict=True):
+        pairs.setdefault(divmod(c, ny), set()).add((names[p], other_names[o]))
+    pair_map = {c: tuple(sorted(v)) for c, v in pairs.items()}
+    hit_map = {c: tuple(sorted({o for _, o in v})) for c, v in pairs.items()}
+    return hit_map, pair_map
