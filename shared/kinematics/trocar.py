@@ -450,13 +450,29 @@ def wrist_angle_from_triangle(beta_v: ArrayLike, d: ArrayLike, w: ArrayLike) -> 
 
 
 def _rigid_rows(T: FloatArray, tol: float = ORTHONORMAL_TOL) -> NDArray[np.bool_]:
-    """Per-matrix check that ``T`` (..., 4, 4) is a finite rigid transform."""
+    """Per-matrix check that ``T`` (..., 4, 4) is a finite rigid transform.
+
+    The same test as :func:`~shared.kinematics.transforms.as_transform`, written with
+    column dot products: a batched ``R^T R`` and ``det`` cost several times more on
+    tens of thousands of 3x3 matrices.
+    """
     finite = np.all(np.isfinite(T), axis=(-2, -1))
-    Ts = np.where(finite[..., None, None], T, np.eye(4))
+    Ts = np.where(finite[..., None, None], T, np.eye(4)) if not np.all(finite) else T
     last = np.max(np.abs(Ts[..., 3, :] - np.array([0.0, 0.0, 0.0, 1.0])), axis=-1) <= tol
-    R = Ts[..., :3, :3]
-    orth = np.max(np.abs(np.swapaxes(R, -1, -2) @ R - np.eye(3)), axis=(-2, -1)) <= tol
-    det = np.linalg.det(R) > 0.0
+    c0, c1, c2 = Ts[..., :3, 0], Ts[..., :3, 1], Ts[..., :3, 2]
+    gram = np.stack(
+        [
+            _dot(c0, c0) - 1.0,
+            _dot(c1, c1) - 1.0,
+            _dot(c2, c2) - 1.0,
+            _dot(c0, c1),
+            _dot(c0, c2),
+            _dot(c1, c2),
+        ],
+        axis=-1,
+    )
+    orth = np.max(np.abs(gram), axis=-1) <= tol
+    det = _dot(c0, _cross(c1, c2)) > 0.0
     ok: NDArray[np.bool_] = finite & last & orth & det
     return ok
 
@@ -491,13 +507,16 @@ def _solve(
     # looking along x, the port behind it at mid insertion) so that no NaN or division
     # by zero runs through the kernel; their outputs are set to NaN at the end.
     P_safe = np.array([-(w + 0.5 * (g.min_insertion + l)), 0.0, 0.0])
-    T = np.where(invalid[..., None, None], np.eye(4), T)
-    P = np.where(invalid[..., None], P_safe, P)
+    if np.any(invalid):
+        T = np.where(invalid[..., None, None], np.eye(4), T)
+        P = np.where(invalid[..., None], P_safe, P)
     d = np.linalg.norm(T[..., :3, 3] - P, axis=-1)
     too_close = ~invalid & (d <= w + _MIN_CLEARANCE)
     bad = invalid | too_close
-    T = np.where(too_close[..., None, None], np.eye(4), T)
-    P = np.where(too_close[..., None], P_safe, P)
+    any_bad = bool(np.any(bad))
+    if np.any(too_close):
+        T = np.where(too_close[..., None, None], np.eye(4), T)
+        P = np.where(too_close[..., None], P_safe, P)
 
     R_0V = T[..., :3, :3]
     V = T[..., :3, 3]
@@ -555,6 +574,8 @@ def _solve(
     status[invalid] = TrocarStatus.INVALID
 
     def blank(a: FloatArray) -> FloatArray:
+        if not any_bad:
+            return a
         mask = bad.reshape(bad.shape + (1,) * (a.ndim - bad.ndim))
         out: FloatArray = np.where(mask, np.nan, a)
         return out
