@@ -223,7 +223,7 @@ def nast2d_violations(mask: ArrayLike) -> tuple[NDArray[np.bool_], NDArray[np.bo
 
 
 def grow_to_nast2d(mask: ArrayLike) -> NDArray[np.bool_]:
-    """The smallest growth (by the rule of the module docstring) of ``mask`` that NaSt2D accepts.
+    """A growth of ``mask`` (by the rule of the module docstring) that NaSt2D accepts; it never removes an obstacle.
 
     mask : (nx, ny) bool, True = obstacle; returns a new (nx, ny) bool array that contains ``mask``.
     """
