@@ -9,6 +9,7 @@ from sqlalchemy.engine import Connection
 
 from shared.config import ServiceSettings
 from shared.db import Base, engine_from_url
+from shared.store import models as _models  # noqa: F401  (registers the tables on Base.metadata)
 
 config = context.config
 target_metadata = Base.metadata

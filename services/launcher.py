@@ -35,7 +35,10 @@ class ServiceSpec:
 
 
 #: The services ``aramis up`` starts, in order.
-SERVICES: tuple[ServiceSpec, ...] = (ServiceSpec("frontend", "services.frontend"),)
+SERVICES: tuple[ServiceSpec, ...] = (
+    ServiceSpec("frontend", "services.frontend"),
+    ServiceSpec("skill_learning", "services.skill_learning"),
+)
 
 STOP_TIMEOUT = 10.0
 

@@ -29,7 +29,7 @@ Choices made here:
   under ``aramis.gateway``.
 * ``RECORDING_STREAM`` is the JetStream stream that keeps what a demonstration
   is made of (measured arm data and states, master poses and forces, switch
-  states) across a restart of the recorder. It captures the subjects the
+  states, gripper states) across a restart of the recorder. It captures the subjects the
   gateway and haptics publish anyway, so publishers do not know whether a
   recording runs; its retention is the recorder's decision, not a name.
 """
@@ -105,11 +105,17 @@ def arm_measured_cf(arm: str) -> str:
     return _subject(GATEWAY, "arm", validate_token(arm, name="arm"), "measured_cf")
 
 
+def arm_gripper(arm: str) -> str:
+    """Gripper state of an arm's instrument (closed or open), published when it changes."""
+    return _subject(GATEWAY, "arm", validate_token(arm, name="arm"), "gripper")
+
+
 ARM_STATE_ALL: Final = _subject(GATEWAY, "arm", "*", "state")
 ARM_COMMAND_ALL: Final = _subject(GATEWAY, "arm", "*", "command")
 ARM_MEASURED_JS_ALL: Final = _subject(GATEWAY, "arm", "*", "measured_js")
 ARM_MEASURED_CP_ALL: Final = _subject(GATEWAY, "arm", "*", "measured_cp")
 ARM_MEASURED_CF_ALL: Final = _subject(GATEWAY, "arm", "*", "measured_cf")
+ARM_GRIPPER_ALL: Final = _subject(GATEWAY, "arm", "*", "gripper")
 ARM_ALL: Final = _subject(GATEWAY, "arm", ">")
 
 # --- masters (haptics) ----------------------------------------------------------------------------------------------
@@ -161,10 +167,18 @@ RECORDING_SUBJECTS: Final[tuple[str, ...]] = (
     ARM_MEASURED_JS_ALL,
     ARM_MEASURED_CP_ALL,
     ARM_MEASURED_CF_ALL,
+    ARM_GRIPPER_ALL,
     MASTER_POSE_ALL,
     MASTER_FORCE_ALL,
     SWITCH_STATE_ALL,
 )
+
+# Requests to the recorder (skill_learning). The gateway calls start when online control starts with "write data"
+# and a data set name (thesis 3.4.1), and stop when it ends; the browser reaches the same functions over REST.
+RECORDING_START: Final = _subject(SKILL_LEARNING, "recording", "start")
+RECORDING_STOP: Final = _subject(SKILL_LEARNING, "recording", "stop")
+RECORDING_STATUS: Final = _subject(SKILL_LEARNING, "recording", "status")
+RECORDING_ACTIVITY: Final = _subject(SKILL_LEARNING, "recording", "activity")
 
 
 def subject_matches(pattern: str, subject: str) -> bool:

@@ -1,4 +1,9 @@
-"""Skill learning: the trajectory store, task patterns, demonstrations, knowledge base.
+"""Skill learning: the trajectory store and its recorder (thesis 3.4.1, 3.4.5); later task patterns,
+demonstrations and the knowledge base (thesis 5.6, 5.7).
 
-Not implemented yet; see ARCHITECTURE.md for its role.
+``python -m services.skill_learning`` runs the REST API (``api.py``), the NATS
+requests of the recorder (``handlers.py``) and the recorder itself
+(``recorder.py``), which files what the recording stream keeps into the SQL
+store (``shared.store``). The database is upgraded to the newest migration
+when the service starts.
 """

@@ -1,0 +1,3 @@
+from services.skill_learning.main import main
+
+main()

@@ -1,0 +1,86 @@
+"""Skill-learning app factory and lifespan (see the package docstring)."""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import logging
+from collections.abc import AsyncIterator
+from contextlib import asynccontextmanager
+
+import uvicorn
+from fastapi import FastAPI
+
+from services.http import install_error_handlers
+from services.skill_learning import api, handlers
+from services.skill_learning.recorder import Recorder
+from services.skill_learning.settings import SkillLearningSettings
+from shared.bus import open_bus
+from shared.db import create_engine, session_factory
+from shared.health import publish_heartbeats
+from shared.store.migrate import aupgrade
+
+SERVICE = "skill_learning"
+log = logging.getLogger(__name__)
+
+
+def create_app(settings: SkillLearningSettings | None = None) -> FastAPI:
+    @asynccontextmanager
+    async def lifespan(app: FastAPI) -> AsyncIterator[None]:
+        cfg = settings or SkillLearningSettings()
+        cfg.ensure_dirs()
+        app.state.settings = cfg
+        await aupgrade(cfg.resolved_database_url)
+        engine = create_engine(cfg)
+        sessions = session_factory(engine)
+        app.state.sessions = sessions
+        try:
+            async with open_bus(cfg, name=SERVICE) as bus:
+                app.state.bus = bus
+                recorder = Recorder(
+                    bus,
+                    sessions,
+                    stream=cfg.skill_learning_stream,
+                    consumer=cfg.skill_learning_consumer,
+                    cell=cfg.cell,
+                    fetch_batch=cfg.skill_learning_fetch_batch,
+                    commit_interval=cfg.skill_learning_commit_interval,
+                    commit_max=cfg.skill_learning_commit_max,
+                    ack_wait=cfg.skill_learning_ack_wait,
+                    max_age=cfg.skill_learning_stream_max_age,
+                    max_bytes=cfg.skill_learning_stream_max_bytes,
+                )
+                await recorder.setup()
+                app.state.recorder = recorder
+                await handlers.subscribe(bus, recorder)
+                tasks = [
+                    asyncio.create_task(recorder.run(), name="recorder"),
+                    asyncio.create_task(publish_heartbeats(bus, SERVICE), name="heartbeats"),
+                ]
+                try:
+                    yield
+                finally:
+                    for task in tasks:
+                        task.cancel()
+                    for task in tasks:
+                        with contextlib.suppress(asyncio.CancelledError):
+                            await task
+                    await recorder.close()
+        finally:
+            await engine.dispose()
+
+    app = FastAPI(title="ARAMIS skill learning", version="0.1.0", lifespan=lifespan)
+    install_error_handlers(app)
+    app.include_router(api.router)
+    return app
+
+
+def main() -> None:
+    settings = SkillLearningSettings()
+    logging.basicConfig(level=settings.log_level, format="%(asctime)s %(name)s %(levelname)s %(message)s")
+    uvicorn.run(
+        create_app(settings),
+        host=settings.skill_learning_host,
+        port=settings.skill_learning_port,
+        log_level=settings.log_level.lower(),
+    )

@@ -1,0 +1,560 @@
+"""The recorder: from the recording stream into the trajectory store, losing nothing (thesis 3.4.1, 3.4.5).
+
+"During operation, all parameters of the system (postures, forces, switch
+states etc.) can be recorded" into a named data set, started from the online
+GUI with "Write Data" (thesis 3.4.1). Here the gateway and haptics publish
+their samples on plain NATS subjects; the JetStream stream
+``topics.RECORDING_STREAM`` keeps them, and this recorder reads the stream
+through a durable pull consumer and files the samples of a running recording
+into sample blocks (:mod:`shared.store.blocks`).
+
+How nothing is lost and nothing is stored twice:
+
+* A data set is a range of the stream: the stream's last sequence number at
+  start (``seq_start``, exclusive) and at stop (``seq_end``, inclusive), both
+  written to the database when the request is served. Which message belongs
+  to which data set is therefore a property of the stream, not of the moment
+  the recorder happened to see it.
+* The recorder collects messages and commits them every
+  ``commit_interval`` seconds (or ``commit_max`` messages) in one transaction
+  that also advances ``recorder_cursors.seq``, the last stream sequence it
+  has handled. Only after the commit does it acknowledge (AckAll) the last
+  message, so JetStream's ack floor never runs ahead of the database.
+* On start, and after a failed commit, the recorder recreates its durable
+  consumer to deliver from ``cursor + 1``. A crash between commit and ack
+  therefore redelivers nothing already stored, and a crash before the commit
+  redelivers everything not stored. (Keeping the old consumer and its
+  pending redeliveries would not do: JetStream hands a new subscriber the
+  next *new* messages first and redelivers the dead one's after ``ack_wait``,
+  and an AckAll of a new message would acknowledge the old ones unseen.)
+  Within one run messages arrive in stream order, so a sequence at or below
+  the last one seen is a redelivery and is skipped.
+* The stream keeps messages by age and size (``max_age``, ``max_bytes``), not
+  by interest, so recreating the consumer cannot drop a message; a recorder
+  that stays down longer than the stream keeps messages loses the oldest,
+  and says so in its log when it comes back.
+* A message that does not validate, or does not fit its stream's columns, is
+  counted in ``rejected`` and logged; it cannot block the stream.
+
+Publishers that need their last messages in a data set make sure the stream
+holds them (a JetStream publish acknowledgement, or checking the stream's
+last sequence) before they ask to stop: stop takes the stream's last sequence
+at that moment.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import json
+import logging
+import time
+from dataclasses import dataclass, field
+from typing import Any
+
+import nats.errors
+import nats.js.errors
+from nats.aio.msg import Msg
+from nats.js.api import AckPolicy, ConsumerConfig, DeliverPolicy, RetentionPolicy, StorageType, StreamConfig
+from sqlalchemy import insert, select, update
+from sqlalchemy.exc import IntegrityError, SQLAlchemyError
+from sqlalchemy.ext.asyncio import AsyncSession, async_sessionmaker
+
+from shared import topics
+from shared.bus import Bus
+from shared.errors import StateConflict
+from shared.schemas.samples import ActivityAnnotation, RecordingStart, RecordingStatus
+from shared.store.blocks import encode_block
+from shared.store.models import Annotation, Dataset, RecorderCursor, SampleBlock, Stream
+from shared.store.streams import StreamBuffer, StreamKind, stream_of_subject
+
+log = logging.getLogger(__name__)
+
+_IDLE_FETCH = 0.1  # s the loop waits for messages before it looks at stop and the commit deadline again
+_PULL_EXPIRES = 1.0  # s a pull request waits on the server for messages
+
+
+@dataclass
+class _OpenDataset:
+    id: int
+    name: str
+    seq_start: int
+    seq_end: int | None
+    done: asyncio.Event = field(default_factory=asyncio.Event)
+
+
+@dataclass
+class _StreamState:
+    dataset_id: int
+    key: str
+    buffer: StreamBuffer
+    id: int | None = None
+    count: int = 0
+    t_first: float | None = None
+    t_last: float | None = None
+    max_block_span: float = 0.0
+
+
+@dataclass
+class RecorderStats:
+    received: int = 0
+    duplicates: int = 0
+    rejected: int = 0
+    commits: int = 0
+    samples: int = 0
+
+
+class Recorder:
+    """Reads the recording stream and writes running recordings to the store (see the module docstring)."""
+
+    def __init__(
+        self,
+        bus: Bus,
+        sessions: async_sessionmaker[AsyncSession],
+        *,
+        stream: str = topics.RECORDING_STREAM,
+        consumer: str = "skill_learning_recorder",
+        subjects: tuple[str, ...] = topics.RECORDING_SUBJECTS,
+        cell: str = "",
+        fetch_batch: int = 4000,
+        commit_interval: float = 0.5,
+        commit_max: int = 50_000,
+        ack_wait: float = 60.0,
+        max_age: float = 24 * 3600.0,
+        max_bytes: int = 8 * 1024**3,
+        storage: StorageType = StorageType.FILE,
+    ) -> None:
+        self.bus = bus
+        self.sessions = sessions
+        self.stream = stream
+        self.consumer = consumer
+        self.subjects = subjects
+        self.cell = cell
+        self.fetch_batch = fetch_batch
+        self.commit_interval = commit_interval
+        self.commit_max = commit_max
+        self.ack_wait = ack_wait
+        self.max_age = max_age
+        self.max_bytes = max_bytes
+        self.storage = storage
+        self.stats = RecorderStats()
+        self._lock = asyncio.Lock()
+        self._open: dict[int, _OpenDataset] = {}
+        self._streams: dict[tuple[int, str], _StreamState] = {}
+        self._cursor = 0
+        self._seen = 0
+        self._last_msg: Msg | None = None
+        self._pending = 0
+        self._first_pending: float | None = None
+        self._sub: Any = None
+        self._inbox = ""
+        self._arrived: list[Msg] = []
+        self._arrival = asyncio.Event()
+        self._request_open = False
+        self._request_delivered = 0
+        self._subjects: dict[str, tuple[str, StreamKind] | None] = {}
+        self._raw: dict[tuple[int, str], tuple[StreamKind, list[bytes], list[int]]] = {}
+
+    # --- set-up -----------------------------------------------------------------------------------------------------
+
+    async def setup(self) -> None:
+        """Create the stream if missing, load the open data sets and the cursor, and (re)create the consumer."""
+        await self._ensure_stream()
+        async with self.sessions() as session, session.begin():
+            cursor = await session.get(RecorderCursor, self.consumer)
+            if cursor is None:
+                info = await self.bus.js.stream_info(self.stream)
+                # A fresh store: nothing before now can belong to a data set, since none was started.
+                cursor = RecorderCursor(consumer=self.consumer, seq=info.state.last_seq, updated=time.time())
+                session.add(cursor)
+            self._cursor = self._seen = cursor.seq
+            for ds in (await session.scalars(select(Dataset).where(Dataset.status == "recording"))).all():
+                if ds.seq_start is None:
+                    continue
+                self._open[ds.id] = _OpenDataset(ds.id, ds.name, ds.seq_start, ds.seq_end)
+                for st in (await session.scalars(select(Stream).where(Stream.dataset_id == ds.id))).all():
+                    self._streams[(ds.id, st.key)] = _StreamState(
+                        ds.id,
+                        st.key,
+                        StreamBuffer(st.key, columns=tuple(st.columns)),
+                        id=st.id,
+                        count=st.count,
+                        t_first=st.t_first,
+                        t_last=st.t_last,
+                        max_block_span=st.max_block_span,
+                    )
+        await self._reset_consumer()
+
+    async def _ensure_stream(self) -> None:
+        js = self.bus.js
+        try:
+            info = await js.stream_info(self.stream)
+        except nats.js.errors.NotFoundError:
+            await js.add_stream(
+                StreamConfig(
+                    name=self.stream,
+                    subjects=list(self.subjects),
+                    retention=RetentionPolicy.LIMITS,
+                    storage=self.storage,
+                    max_age=self.max_age,
+                    max_bytes=self.max_bytes,
+                )
+            )
+            log.info("created JetStream stream %s for %s", self.stream, ", ".join(self.subjects))
+            return
+        missing = [s for s in self.subjects if s not in (info.config.subjects or [])]
+        if missing:
+            log.warning("stream %s does not capture %s; adding them", self.stream, ", ".join(missing))
+            config = info.config
+            config.subjects = [*(config.subjects or []), *missing]
+            await js.update_stream(config)
+
+    async def _reset_consumer(self) -> None:
+        """Deliver from ``cursor + 1`` on a fresh durable consumer (see the module docstring)."""
+        js = self.bus.js
+        await self._unsubscribe()
+        with contextlib.suppress(nats.js.errors.NotFoundError):
+            await js.delete_consumer(self.stream, self.consumer)
+        info = await js.stream_info(self.stream)
+        if info.state.messages and info.state.first_seq > self._cursor + 1:
+            log.error(
+                "stream %s no longer holds messages %d..%d (kept by age/size); they are lost",
+                self.stream,
+                self._cursor + 1,
+                info.state.first_seq - 1,
+            )
+        await js.add_consumer(
+            self.stream,
+            ConsumerConfig(
+                durable_name=self.consumer,
+                deliver_policy=DeliverPolicy.BY_START_SEQUENCE,
+                opt_start_seq=self._cursor + 1,
+                ack_policy=AckPolicy.ALL,
+                ack_wait=self.ack_wait,
+                max_ack_pending=-1,
+                max_waiting=16,
+            ),
+        )
+        # Pull requests go out by hand and the messages land in a plain subscription: nats-py's fetch() awaits
+        # each message with its own timeout task, which costs more than the rest of the recorder per message.
+        self._inbox = self.bus.nc.new_inbox()
+        self._sub = await self.bus.nc.subscribe(self._inbox, cb=self._on_delivery, pending_msgs_limit=-1)
+        self._seen = self._cursor
+        self._last_msg = None
+        self._arrived = []
+        self._request_open = False
+
+    async def _unsubscribe(self) -> None:
+        if self._sub is not None:
+            with contextlib.suppress(Exception):
+                await self._sub.unsubscribe()
+            self._sub = None
+
+    async def _on_delivery(self, msg: Msg) -> None:
+        if not msg.data and msg.headers and msg.headers.get("Status"):
+            # 404 no messages, 408 request expired, 409 consumer changed: this pull request is over
+            self._request_open = False
+            self._arrival.set()
+            return
+        self._arrived.append(msg)
+        self._request_delivered += 1
+        if self._request_delivered >= self.fetch_batch:
+            self._request_open = False
+        self._arrival.set()
+
+    async def _request_more(self) -> None:
+        body = json.dumps({"batch": self.fetch_batch, "expires": int(_PULL_EXPIRES * 1e9)}).encode()
+        self._request_open = True
+        self._request_delivered = 0
+        await self.bus.nc.publish(f"$JS.API.CONSUMER.MSG.NEXT.{self.stream}.{self.consumer}", body, reply=self._inbox)
+
+    # --- the loop ---------------------------------------------------------------------------------------------------
+
+    async def run(self) -> None:
+        """Consume until cancelled; commit what is pending before returning on cancel."""
+        try:
+            while True:
+                await self._step()
+        except asyncio.CancelledError:
+            with contextlib.suppress(Exception):
+                async with self._lock:
+                    await self._commit()
+            raise
+
+    async def _step(self) -> None:
+        if not self._request_open:
+            await self._request_more()
+        if not self._arrived:
+            now = time.monotonic()
+            timeout = _IDLE_FETCH
+            if self._first_pending is not None:
+                timeout = min(timeout, max(0.001, self._first_pending + self.commit_interval - now))
+            self._arrival.clear()
+            with contextlib.suppress(TimeoutError):
+                await asyncio.wait_for(self._arrival.wait(), timeout=timeout)
+        async with self._lock:
+            msgs, self._arrived = self._arrived, []
+            for msg in msgs:
+                self._take(msg)
+            self._parse()
+            if self._due():
+                await self._commit()
+
+    def _take(self, msg: Msg) -> None:
+        seq = _stream_sequence(msg.reply)
+        if seq <= self._seen:
+            self.stats.duplicates += 1
+            return
+        self._seen = seq
+        self._last_msg = msg
+        self._pending += 1
+        self.stats.received += 1
+        if self._first_pending is None:
+            self._first_pending = time.monotonic()
+        for ds in self._open.values():
+            if ds.seq_start < seq and (ds.seq_end is None or seq <= ds.seq_end):
+                break
+        else:
+            return
+        subject = msg.subject
+        try:
+            found = self._subjects[subject]
+        except KeyError:
+            found = self._subjects[subject] = stream_of_subject(subject)
+        if found is None:
+            return
+        key, kind = found
+        self._add(ds.id, key, kind, msg.data, seq)
+
+    def _add(self, dataset_id: int, key: str, kind: StreamKind, data: bytes, seq: int) -> None:
+        raw = self._raw.get((dataset_id, key))
+        if raw is None:
+            raw = self._raw[(dataset_id, key)] = (kind, [], [])
+        raw[1].append(data)
+        raw[2].append(seq)
+
+    def _parse(self) -> None:
+        """Turn the raw messages of this round into rows, one validation call per stream."""
+        for (dataset_id, key), (kind, data, seqs) in self._raw.items():
+            state = self._streams.get((dataset_id, key))
+            if state is None:
+                state = self._streams[(dataset_id, key)] = _StreamState(dataset_id, key, StreamBuffer(key))
+            for seq, exc in state.buffer.add_many(kind, data, seqs):
+                self.stats.rejected += 1
+                if self.stats.rejected <= 10 or self.stats.rejected % 1000 == 0:
+                    log.warning("rejected sample %d on %s (%d so far): %s", seq, key, self.stats.rejected, exc.message)
+        self._raw.clear()
+
+    def _due(self) -> bool:
+        if self._pending >= self.commit_max:
+            return True
+        if self._first_pending is not None and time.monotonic() - self._first_pending >= self.commit_interval:
+            return True
+        return any(ds.seq_end is not None and self._seen >= ds.seq_end for ds in self._open.values())
+
+    async def _commit(self) -> None:
+        """Write the buffered rows and the cursor in one transaction, then acknowledge (caller holds the lock)."""
+        seen = self._seen
+        finished = [ds for ds in self._open.values() if ds.seq_end is not None and seen >= ds.seq_end]
+        if seen == self._cursor and not finished and not any(s.buffer.count for s in self._streams.values()):
+            self._first_pending = None
+            return
+        updates: list[tuple[_StreamState, int, int, float, float, float]] = []
+        try:
+            async with self.sessions() as session, session.begin():
+                blocks: list[dict[str, Any]] = []
+                for state in self._streams.values():
+                    buf = state.buffer
+                    if not buf.count:
+                        continue
+                    stream_id = state.id
+                    if stream_id is None:
+                        row = Stream(
+                            dataset_id=state.dataset_id, key=state.key, columns=list(buf.columns or ()), count=0
+                        )
+                        session.add(row)
+                        await session.flush()
+                        stream_id = row.id
+                    t, values = buf.arrays()
+                    t0, t1 = float(t.min()), float(t.max())
+                    blocks.append(
+                        {
+                            "stream_id": stream_id,
+                            "t0": t0,
+                            "t1": t1,
+                            "count": int(t.shape[0]),
+                            "seq_first": buf.seq_first,
+                            "seq_last": buf.seq_last,
+                            "data": encode_block(t, values),
+                        }
+                    )
+                    updates.append((state, stream_id, int(t.shape[0]), t0, t1, t1 - t0))
+                if blocks:
+                    await session.execute(insert(SampleBlock), blocks)
+                for state, stream_id, n, t0, t1, span in updates:
+                    await session.execute(
+                        update(Stream)
+                        .where(Stream.id == stream_id)
+                        .values(
+                            count=state.count + n,
+                            t_first=t0 if state.t_first is None else min(state.t_first, t0),
+                            t_last=t1 if state.t_last is None else max(state.t_last, t1),
+                            max_block_span=max(state.max_block_span, span),
+                        )
+                    )
+                await session.execute(
+                    update(RecorderCursor)
+                    .where(RecorderCursor.consumer == self.consumer)
+                    .values(seq=seen, updated=time.time())
+                )
+                for ds in finished:
+                    await session.execute(update(Dataset).where(Dataset.id == ds.id).values(status="complete"))
+        except (SQLAlchemyError, OSError) as exc:
+            log.error(
+                "commit of samples up to stream sequence %d failed, re-reading from %d: %s", seen, self._cursor, exc
+            )
+            self._rollback()
+            await self._reset_consumer()
+            return
+        for state, stream_id, n, t0, t1, span in updates:
+            state.id = stream_id
+            state.count += n
+            state.t_first = t0 if state.t_first is None else min(state.t_first, t0)
+            state.t_last = t1 if state.t_last is None else max(state.t_last, t1)
+            state.max_block_span = max(state.max_block_span, span)
+            state.buffer.clear()
+            self.stats.samples += n
+        self.stats.commits += 1
+        self._cursor = seen
+        self._pending = 0
+        self._first_pending = None
+        last, self._last_msg = self._last_msg, None
+        if last is not None:
+            with contextlib.suppress(nats.errors.Error):
+                await last.ack()
+        for ds in finished:
+            ds.done.set()
+            del self._open[ds.id]
+            for key in [k for k in self._streams if k[0] == ds.id]:
+                del self._streams[key]
+
+    def _rollback(self) -> None:
+        for key, state in list(self._streams.items()):
+            state.buffer.clear()
+            if state.id is None:
+                del self._streams[key]
+        self._pending = 0
+        self._first_pending = None
+
+    async def flush(self) -> None:
+        """Commit what is buffered now (tests and shutdown)."""
+        async with self._lock:
+            await self._commit()
+
+    # --- requests ---------------------------------------------------------------------------------------------------
+
+    def _active(self) -> _OpenDataset | None:
+        for ds in self._open.values():
+            if ds.seq_end is None:
+                return ds
+        return None
+
+    async def start_recording(self, request: RecordingStart) -> RecordingStatus:
+        """Open a data set that takes every message the stream gets from now on (409 while one runs)."""
+        async with self._lock:
+            active = self._active()
+            if active is not None:
+                raise StateConflict(
+                    f"Recording {active.name!r} is running; stop it first", field="name", dataset_id=active.id
+                )
+            info = await self.bus.js.stream_info(self.stream)
+            seq_start = info.state.last_seq
+            try:
+                async with self.sessions() as session, session.begin():
+                    row = Dataset(
+                        name=request.name,
+                        program=request.program,
+                        operator=request.operator,
+                        cell=self.cell,
+                        notes=request.notes,
+                        started=time.time(),
+                        status="recording",
+                        seq_start=seq_start,
+                    )
+                    session.add(row)
+                    await session.flush()
+                    dataset_id = row.id
+            except IntegrityError as exc:
+                raise StateConflict(
+                    f"A data set named {request.name!r} exists already", field="name", value=request.name
+                ) from exc
+            self._open[dataset_id] = _OpenDataset(dataset_id, request.name, seq_start, None)
+            log.info("recording %r (data set %d) from stream sequence %d", request.name, dataset_id, seq_start + 1)
+        return self.status()
+
+    async def stop_recording(self, wait: float = 10.0) -> RecordingStatus:
+        """Close the running data set at the stream's last sequence; wait up to ``wait`` s until it is stored."""
+        async with self._lock:
+            active = self._active()
+            if active is None:
+                raise StateConflict("No recording is running", field="recording")
+            info = await self.bus.js.stream_info(self.stream)
+            active.seq_end = info.state.last_seq
+            async with self.sessions() as session, session.begin():
+                await session.execute(
+                    update(Dataset).where(Dataset.id == active.id).values(ended=time.time(), seq_end=active.seq_end)
+                )
+        with contextlib.suppress(TimeoutError):
+            await asyncio.wait_for(active.done.wait(), timeout=wait)
+        status = self.status()
+        status.dataset_id, status.name = active.id, active.name
+        status.samples = await self._stored_samples(active.id)
+        return status
+
+    async def annotate(self, annotation: ActivityAnnotation) -> Annotation:
+        """Store the current activity in the running data set (thesis 3.4.1; 409 when none runs)."""
+        active = self._active()
+        if active is None:
+            raise StateConflict("No recording is running to annotate", field="recording")
+        async with self.sessions() as session, session.begin():
+            row = Annotation(
+                dataset_id=active.id,
+                t=annotation.stamp if annotation.stamp is not None else time.time(),
+                code=annotation.code,
+                label=annotation.label,
+            )
+            session.add(row)
+        return row
+
+    def status(self) -> RecordingStatus:
+        active = self._active()
+        if active is None:
+            return RecordingStatus(recording=False)
+        samples = sum(s.count for s in self._streams.values() if s.dataset_id == active.id)
+        return RecordingStatus(recording=True, dataset_id=active.id, name=active.name, samples=samples)
+
+    async def _stored_samples(self, dataset_id: int) -> int:
+        async with self.sessions() as session:
+            counts = await session.scalars(select(Stream.count).where(Stream.dataset_id == dataset_id))
+            return int(sum(counts.all()))
+
+    def is_recording(self, dataset_id: int) -> bool:
+        """Whether ``dataset_id`` is still being written (running, or stopped with samples not yet stored)."""
+        return dataset_id in self._open
+
+    async def close(self) -> None:
+        await self._unsubscribe()
+
+
+def _stream_sequence(reply: str) -> int:
+    """The stream sequence in a JetStream delivery's reply subject (ADR-15 v1 and v2 forms).
+
+    ``$JS.ACK.<stream>.<consumer>.<delivered>.<sseq>.<cseq>.<ts>.<pending>`` or
+    ``$JS.ACK.<domain>.<account hash>.<stream>.<consumer>.<delivered>.<sseq>...``.
+    """
+    tokens = reply.split(".")
+    if len(tokens) == 9:
+        return int(tokens[5])
+    if len(tokens) >= 12:
+        return int(tokens[7])
+    raise ValueError(f"not a JetStream delivery reply subject: {reply!r}")

@@ -1,0 +1,177 @@
+"""Recording through the service and reading it back over REST, on SQLite and PostgreSQL (thesis 3.4.1, 3.4.5)."""
+
+from __future__ import annotations
+
+import asyncio
+import io
+import time
+from collections import Counter
+
+import numpy as np
+
+from services.skill_learning import feed
+from shared import topics
+from shared.schemas.samples import RecordingStart, RecordingStatus, RecordingStop
+from tests.services.skill_learning.conftest import Service
+
+DEADLINE = 20.0
+
+
+async def _stream_holds(service: Service, last_seq: int) -> None:
+    end = time.monotonic() + DEADLINE
+    while (await service.bus.js.stream_info(topics.RECORDING_STREAM)).state.last_seq < last_seq:
+        assert time.monotonic() < end, "the stream never got every published message"
+        await asyncio.sleep(0.01)
+
+
+async def _record(service: Service, name: str, seconds: float) -> tuple[int, list[feed.FeedMessage]]:
+    c = service.client
+    r = await c.post("/api/recording/start", json={"name": name, "program": "2 arms: manual", "operator": "op"})
+    assert r.status_code == 200, r.text
+    before = (await service.bus.js.stream_info(topics.RECORDING_STREAM)).state.last_seq
+    messages = list(feed.cell_messages(seconds, feed=feed.CellFeed(arms=("arm1", "arm2"), masters=("right",))))
+    await feed.publish(service.bus, messages[: len(messages) // 2])
+    r = await c.post("/api/recording/activity", json={"code": 3, "label": "knot"})
+    assert r.status_code == 201, r.text
+    await feed.publish(service.bus, messages[len(messages) // 2 :])
+    await _stream_holds(service, before + len(messages))
+    r = await c.post("/api/recording/stop", json={"wait": DEADLINE})
+    assert r.status_code == 200, r.text
+    status = RecordingStatus.model_validate(r.json())
+    assert not status.recording and status.dataset_id is not None
+    assert status.samples == sum(len(m.stamps) for m in messages)
+    return status.dataset_id, messages
+
+
+async def test_record_then_read_decimate_annotate_export_import_delete(service: Service) -> None:
+    c = service.client
+    ds_id, messages = await _record(service, "demo 1", 1.0)
+    expected = Counter()
+    for m in messages:
+        expected[m.stream] += len(m.stamps)
+
+    body = (await c.get(f"/api/datasets/{ds_id}")).json()
+    assert body["name"] == "demo 1" and body["program"] == "2 arms: manual" and body["status"] == "complete"
+    assert {s["key"]: s["count"] for s in body["streams"]} == dict(expected)
+    listing = (await c.get("/api/datasets")).json()
+    assert listing["count"] == 1 and listing["data"][0]["id"] == ds_id
+
+    # one stream in full, checked against what was published
+    js = [m for m in messages if m.stream == "arm.arm1.measured_js"]
+    r = (await c.get(f"/api/datasets/{ds_id}/samples/arm.arm1.measured_js")).json()
+    assert r["t"] == [m.stamps[0] for m in js]
+    assert r["columns"][:2] == ["setpoint_0", "setpoint_1"] and r["columns"][-1] == "jaw"
+    first = feed.ArmJointSample.model_validate_json(js[0].payload)
+    assert r["values"][0] == [*first.setpoint, *first.measured, *first.instrument, first.jaw]
+
+    # a time range is inclusive at both ends
+    t0, t1 = js[10].stamps[0], js[20].stamps[0]
+    r = (await c.get(f"/api/datasets/{ds_id}/samples/arm.arm1.measured_js", params={"t0": t0, "t1": t1})).json()
+    assert r["count"] == 11 and r["t"][0] == t0 and r["t"][-1] == t1
+
+    # decimated for a plot, and paged
+    url = f"/api/datasets/{ds_id}/samples/master.right.pose"
+    r = (await c.get(url, params={"max_points": 100, "mode": "minmax"})).json()
+    assert r["count"] <= 100 and r["total"] == expected["master.right.pose"] and r["next_t0"] is None
+    page = (await c.get(url, params={"limit": 300})).json()
+    assert page["count"] == 300 and page["next_t0"] is not None
+    rest = (await c.get(url, params={"t0": page["next_t0"]})).json()
+    assert page["count"] + rest["count"] == expected["master.right.pose"]
+
+    # forces: several readings per message, all kept
+    cf = (await c.get(f"/api/datasets/{ds_id}/samples/arm.arm2.measured_cf")).json()
+    assert cf["t"] == [s for m in messages if m.stream == "arm.arm2.measured_cf" for s in m.stamps]
+
+    # annotations: the one set during recording, one added afterwards
+    r = await c.post(f"/api/datasets/{ds_id}/annotations", json={"t": js[5].stamps[0], "code": 1, "label": "reach"})
+    assert r.status_code == 201
+    notes = (await c.get(f"/api/datasets/{ds_id}/annotations")).json()
+    assert [(a["code"], a["label"]) for a in notes["data"]] == [(1, "reach"), (3, "knot")]
+
+    # CSV of one stream
+    csv = await c.get(f"/api/datasets/{ds_id}/export", params={"format": "csv", "stream": "arm.arm1.state"})
+    assert csv.status_code == 200 and csv.headers["content-type"].startswith("text/csv")
+    assert csv.text.splitlines() == ["t,state,is_homed,is_busy", f"{messages[0].stamps[0]!r},1,1,0"]
+    # NPZ of the whole data set, imported back under another name
+    npz = await c.get(f"/api/datasets/{ds_id}/export")
+    archive = np.load(io.BytesIO(npz.content), allow_pickle=False)
+    assert archive["master.right.pose/values"].shape == (expected["master.right.pose"], 8)
+    r = await c.post("/api/datasets/import", params={"name": "demo 1 copy"}, content=npz.content)
+    assert r.status_code == 201, r.text
+    copy_id = r.json()["id"]
+    assert {s["key"]: s["count"] for s in r.json()["streams"]} == dict(expected)
+    a = (await c.get(f"/api/datasets/{ds_id}/samples/arm.arm1.measured_cp")).json()
+    b = (await c.get(f"/api/datasets/{copy_id}/samples/arm.arm1.measured_cp")).json()
+    assert a["t"] == b["t"] and a["values"] == b["values"]
+    assert len((await c.get(f"/api/datasets/{copy_id}/annotations")).json()["data"]) == 2
+
+    # delete
+    assert (await c.delete(f"/api/datasets/{copy_id}")).status_code == 204
+    assert (await c.get(f"/api/datasets/{copy_id}")).status_code == 404
+    assert (await c.get("/api/datasets")).json()["count"] == 1
+
+
+async def test_bad_input_is_a_4xx_naming_the_field_and_leaves_nothing(service: Service) -> None:
+    c = service.client
+    ds_id, _ = await _record(service, "demo 2", 0.3)
+    r = await c.get("/api/datasets/999")
+    assert r.status_code == 404 and r.json()["field"] == "dataset_id"
+    r = await c.get("/api/datasets/999/samples/arm.arm1.measured_js")
+    assert r.status_code == 404 and r.json()["field"] == "dataset_id"
+    r = await c.get(f"/api/datasets/{ds_id}/samples/arm.arm1.measured_js", params={"t0": 10.0, "t1": 5.0})
+    assert r.status_code == 422 and r.json()["field"] == "t1"
+    r = await c.get(f"/api/datasets/{ds_id}/samples/nonsense")
+    assert r.status_code == 422 and r.json()["field"] == "stream"
+    r = await c.get(f"/api/datasets/{ds_id}/samples/arm.arm9.measured_js")
+    assert r.status_code == 404 and r.json()["field"] == "stream"
+    r = await c.get(f"/api/datasets/{ds_id}/samples/arm.arm1.measured_js", params={"max_points": 1})
+    assert r.status_code == 422 and "max_points" in r.text
+    r = await c.get(f"/api/datasets/{ds_id}/export", params={"format": "csv"})
+    assert r.status_code == 422 and r.json()["field"] == "stream"
+    r = await c.post("/api/recording/stop", json={})
+    assert r.status_code == 409
+    r = await c.post("/api/recording/activity", json={"code": 1})
+    assert r.status_code == 409
+    r = await c.post("/api/recording/start", json={"name": "demo 2"})
+    assert r.status_code == 409 and r.json()["field"] == "name"
+    r = await c.post("/api/recording/start", json={"name": ""})
+    assert r.status_code == 422
+
+    # malformed imports: not a zip, a zip without meta, a stream whose arrays lie about their shape
+    good = (await c.get(f"/api/datasets/{ds_id}/export")).content
+    archive = dict(np.load(io.BytesIO(good), allow_pickle=False))
+    archive["arm.arm1.measured_js/values"] = archive["arm.arm1.measured_js/values"][:, :3]
+    lying = io.BytesIO()
+    np.savez(lying, **archive)
+    no_meta = io.BytesIO()
+    np.savez(no_meta, x=np.zeros(3))
+    for content, field in [
+        (b"not a file", "file"),
+        (b"", "file"),
+        (no_meta.getvalue(), "file"),
+        (lying.getvalue(), "file.arm.arm1.measured_js/values"),
+    ]:
+        r = await c.post("/api/datasets/import", params={"name": "broken"}, content=content)
+        assert r.status_code == 422 and r.json()["field"] == field, r.text
+    r = await c.post("/api/datasets/import", content=good)  # the name inside the file is taken
+    assert r.status_code == 409 and r.json()["field"] == "name"
+    listing = (await c.get("/api/datasets")).json()
+    assert [d["name"] for d in listing["data"]] == ["demo 2"]
+
+
+async def test_the_gateway_starts_and_stops_recording_over_nats(service: Service) -> None:
+    bus = service.bus
+    status = await bus.request_model(topics.RECORDING_START, RecordingStart(name="online"), RecordingStatus, 5)
+    assert status.ok and status.recording and status.name == "online"
+    again = await bus.request_model(topics.RECORDING_START, RecordingStart(name="other"), RecordingStatus, 5)
+    assert not again.ok and "running" in (again.error or "")
+    messages = list(feed.cell_messages(0.2, feed=feed.CellFeed(arms=("arm1",), masters=())))
+    before = status.dataset_id
+    await feed.publish(bus, messages)
+    info = await bus.js.stream_info(topics.RECORDING_STREAM)
+    await _stream_holds(service, info.state.last_seq)
+    stopped = await bus.request_model(topics.RECORDING_STOP, RecordingStop(wait=10), RecordingStatus, 15)
+    assert stopped.ok and not stopped.recording and stopped.dataset_id == before
+    assert stopped.samples == sum(len(m.stamps) for m in messages)
+    nothing = await bus.request_model(topics.RECORDING_STOP, RecordingStop(), RecordingStatus, 5)
+    assert not nothing.ok and "No recording" in (nothing.error or "")
