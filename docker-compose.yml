@@ -29,6 +29,17 @@ services:
     depends_on:
       postgres: { condition: service_healthy }
 
+  skill_learning:
+    build: .
+    command: ["python", "-m", "services.skill_learning"]
+    environment:
+      <<: *aramis-env
+      ARAMIS_SKILL_LEARNING_HOST: 0.0.0.0
+      ARAMIS_SKILL_LEARNING_PORT: "8084"
+    depends_on:
+      nats: { condition: service_started }
+      migrate: { condition: service_completed_successfully }
+
   frontend:
     build: .
     command: ["python", "-m", "services.frontend"]
@@ -36,6 +47,7 @@ services:
       <<: *aramis-env
       ARAMIS_FRONTEND_HOST: 0.0.0.0
       ARAMIS_FRONTEND_PORT: "8080"
+      ARAMIS_FRONTEND_UPSTREAMS: '{"skill_learning": "http://skill_learning:8084"}'
     ports: ["8080:8080"]
     depends_on:
       nats: { condition: service_started }

@@ -8,11 +8,12 @@ import logging
 from collections.abc import AsyncIterator
 from contextlib import asynccontextmanager
 
+import httpx
 import uvicorn
 from fastapi import FastAPI
 from fastapi.staticfiles import StaticFiles
 
-from services.frontend import api, ws
+from services.frontend import api, proxy, ws
 from services.frontend.settings import FrontendSettings
 from services.http import install_error_handlers
 from shared import topics
@@ -34,8 +35,9 @@ def create_app(settings: FrontendSettings | None = None) -> FastAPI:
         app.state.cell = load_cell(cfg.cell)
         board = HealthBoard()
         app.state.health = board
-        async with open_bus(cfg, name=SERVICE) as bus:
+        async with open_bus(cfg, name=SERVICE) as bus, httpx.AsyncClient() as http:
             app.state.bus = bus
+            app.state.http = http
             await bus.subscribe_model(topics.HEALTH_ALL, ServiceHealth, board.handle)
             beats = asyncio.create_task(publish_heartbeats(bus, SERVICE))
             try:
@@ -49,6 +51,7 @@ def create_app(settings: FrontendSettings | None = None) -> FastAPI:
     install_error_handlers(app)
     app.include_router(api.router)
     app.include_router(ws.router)
+    app.include_router(proxy.router)
     web_dir = (settings or FrontendSettings()).frontend_web_dir
     if web_dir.is_dir():
         app.mount("/", StaticFiles(directory=web_dir, html=True), name="web")

@@ -52,18 +52,24 @@ def test_up_starts_the_embedded_system_and_stops_it_cleanly(tmp_path: Path) -> N
         )
     try:
         health = None
+        alive: set[object] = set()
         end = time.monotonic() + DEADLINE
         while time.monotonic() < end and proc.poll() is None:
             health = _get_json(f"http://127.0.0.1:{port}/api/health")
-            if health and any(e["service"] == "frontend" and e["alive"] for e in health["data"]):  # type: ignore[attr-defined]
+            alive = {e["service"] for e in health["data"] if e["alive"]} if health else set()  # type: ignore[attr-defined]
+            if {"frontend", "skill_learning"} <= alive:
                 break
             time.sleep(0.1)
         assert health is not None, console.read_text()
+        assert {"frontend", "skill_learning"} <= alive, (health, console.read_text())
         bus_url = str(health["bus"])
         # The embedded default: a nats-server of our own, not the one on 4222.
         assert bus_url.startswith("nats://127.0.0.1:") and not bus_url.endswith(":4222")
         assert nats_reachable(bus_url)
         assert (tmp_path / "logs" / "frontend.log").exists()
+        # Every service's API from the one origin of the frontend.
+        datasets = _get_json(f"http://127.0.0.1:{port}/api/skill_learning/datasets")
+        assert datasets is not None and datasets["count"] == 0
         assert (tmp_path / "nats").is_dir()
     finally:
         proc.send_signal(signal.SIGINT)
