@@ -69,13 +69,13 @@ from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
 from functools import cache
 from pathlib import Path
-from typing import Literal
+from typing import Any, Literal
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from shared.cell import CELLS_DIR, ArmConfig, CellConfig
-from shared.collision.obb import OBBs, obb_overlap
+from shared.collision.obb import _KERNEL_BLOCK, OVERLAP_TOL, OBBs, _overlap_kernel, obb_overlap
 from shared.collision.scene import Scene, SceneObject, bounding_obb, overlaps_obbs
 from shared.errors import CollisionDetected, ConfigError, InvalidInput, NotFound
 from shared.kinematics.robots import RobotModel
@@ -483,8 +483,19 @@ def _arm_aabbs(boxes: _Boxes, parts: _Parts) -> tuple[FloatArray, FloatArray]:
 
 
 def _overlap(lo1: FloatArray, hi1: FloatArray, lo2: FloatArray, hi2: FloatArray, axis: int = -1) -> NDArray[np.bool_]:
-    """AABB overlap (closed intervals), coordinates along ``axis``."""
-    out: NDArray[np.bool_] = np.all((lo1 <= hi2) & (lo2 <= hi1), axis=axis)
+    """AABB overlap (closed intervals), coordinates along ``axis``.
+
+    The arrays broadcast as usual; a non-negative ``axis`` counts in ``lo1``. Written per coordinate: a
+    reduction of ``(lo1 <= hi2) & (lo2 <= hi1)`` over a short axis costs more than the comparisons.
+    """
+    back = axis if axis < 0 else axis - np.ndim(lo1)
+    rest = (slice(None),) * (-back - 1)
+    idx: tuple[Any, ...] = (Ellipsis, 0, *rest)
+    out: NDArray[np.bool_] = (lo1[idx] <= hi2[idx]) & (lo2[idx] <= hi1[idx])
+    for k in (1, 2):
+        idx = (Ellipsis, k, *rest)
+        out &= lo1[idx] <= hi2[idx]
+        out &= lo2[idx] <= hi1[idx]
     return out
 
 
@@ -494,6 +505,48 @@ def _narrow(a: OBBs, b: OBBs, backend: Backend) -> NDArray[np.bool_]:
 
         return np.asarray(fcl_obb_overlap(a, b), dtype=bool)
     return np.asarray(obb_overlap(a, b), dtype=bool)
+
+
+def _box_arrays(boxes: _Boxes, part: int, pos: NDArray[np.intp]) -> tuple[FloatArray, FloatArray, FloatArray]:
+    """One part of a batched set at batch rows ``pos`` (K,): axes (3 axes, 3 components, K), centre and half (3, K)."""
+    f, a = int(boxes.frame[part]), int(boxes.arm[part])
+    axes = boxes.frames[f, :3, :, :, a][:, :, pos]
+    half = np.broadcast_to(boxes.half[part][:, None], (3, pos.size))
+    return axes, boxes.centre[part][:, pos], half
+
+
+def _fixed_box_arrays(boxes: _Boxes, part: NDArray[np.intp]) -> tuple[FloatArray, FloatArray, FloatArray]:
+    """Parts ``part`` (K,) of an unbatched set: axes (3 axes, 3 components, K), centre and half (3, K)."""
+    axes = np.moveaxis(boxes.frames[boxes.frame[part], :3, :, boxes.arm[part]], 0, -1)
+    return axes, boxes.centre[part].T, boxes.half[part].T
+
+
+def _narrow_arrays(
+    a: tuple[FloatArray, FloatArray, FloatArray], b: tuple[FloatArray, FloatArray, FloatArray]
+) -> NDArray[np.bool_]:
+    """:func:`~shared.collision.obb.obb_overlap` of boxes given as (axes, centre, half) of :func:`_box_arrays`.
+
+    The pose of B in A's frame comes from dot products of the component rows (the same sums, in the same
+    order, as the matrix products of :func:`obb_overlap`), without gathering the boxes into ``OBBs``.
+    """
+    Aax, ca, ha = a
+    Bax, cb, hb = b
+    K = ca.shape[1]
+    R = np.empty((3, 3, K))
+    T = np.empty((3, K))
+    d = cb - ca
+    for i in range(3):
+        ai = Aax[i]
+        for k in range(3):
+            bk = Bax[k]
+            R[i, k] = ai[0] * bk[0] + ai[1] * bk[1] + ai[2] * bk[2]
+        T[i] = ai[0] * d[0] + ai[1] * d[1] + ai[2] * d[2]
+    ha_, hb_ = np.ascontiguousarray(ha), np.ascontiguousarray(hb)
+    out = np.empty(K, dtype=np.bool_)
+    for s in range(0, K, _KERNEL_BLOCK):
+        sl = slice(s, s + _KERNEL_BLOCK)
+        out[sl] = _overlap_kernel(R[..., sl], T[:, sl], ha_[:, sl], hb_[:, sl], OVERLAP_TOL)
+    return out
 
 
 def _scene_narrow(obj: SceneObject, boxes: OBBs, backend: Backend) -> NDArray[np.bool_]:

@@ -49,7 +49,11 @@ Choices
   of the arm's boxes against the other arm's AABB and against its single
   boxes; only the surviving (position, box, box) triples reach the OBB test,
   one vectorized call per (other arm, arm part) and per self pair. Positions
-  the kinematics rejected are not collision-checked. The CPU path is the
+  the kinematics rejected are not collision-checked. The collision stages run on
+  blocks of positions (``_POSITION_BLOCK``) whose temporaries stay in cache, and
+  the NumPy narrow phase reads the boxes' axes straight from the component rows
+  of the frames (:func:`~shared.collision.models._narrow_arrays`); both give the
+  same decisions as one pass through :func:`~shared.collision.obb.obb_overlap`. The CPU path is the
   product; there is no GPU path.
 """
 
@@ -68,16 +72,20 @@ from shared.collision.models import (
     Backend,
     CellCollisionModel,
     _arm_aabbs,
+    _box_arrays,
+    _Boxes,
     _Chain,
     _check_backend,
+    _fixed_box_arrays,
     _narrow,
+    _narrow_arrays,
     _overlap,
     _Parts,
     _scene_aabb,
     _scene_narrow,
     _world_boxes,
 )
-from shared.collision.scene import Scene
+from shared.collision.scene import Scene, SceneObject
 from shared.errors import InvalidInput
 from shared.kinematics.chain import ArmStatus, arm_joints_from_instrument_pose_batch
 from shared.kinematics.transforms import FloatArray, as_rotation
@@ -275,20 +283,25 @@ def _orientations(grid: SimulationGrid, X: FloatArray, port: FloatArray, orienta
     if orientation is not None:
         T[:, :3, :3] = as_rotation(orientation, "orientation").reshape(3, 3)
         return T
-    d = X - port
+    d = np.ascontiguousarray((X - port).T)  # (3, M): component rows
     # thesis 3.3.4 fig. 3.13: R_0I = Rz(theta) Ry(-phi), theta = atan2(dy, dx), phi = atan2(dz, dxy),
     # written out on its columns: x = d/|d|, y = (-s_theta, c_theta, 0), z = x cross y
-    dxy = np.hypot(d[:, 0], d[:, 1])
-    n = np.hypot(dxy, d[:, 2])
+    dxy = np.hypot(d[0], d[1])
+    n = np.hypot(dxy, d[2])
     flat = dxy > 0.0  # atan2(0, 0) = 0: theta = 0 straight above or below the port
-    ct = np.where(flat, d[:, 0] / np.where(flat, dxy, 1.0), 1.0)
-    st = np.where(flat, d[:, 1] / np.where(flat, dxy, 1.0), 0.0)
+    ct = np.where(flat, d[0] / np.where(flat, dxy, 1.0), 1.0)
+    st = np.where(flat, d[1] / np.where(flat, dxy, 1.0), 0.0)
     n_safe = np.where(n > 0.0, n, 1.0)  # V on the port: rejected by the trocar kinematics anyway
-    cp, sp = np.where(n > 0.0, dxy / n_safe, 1.0), d[:, 2] / n_safe
-    T[:, 0, 0], T[:, 1, 0], T[:, 2, 0] = ct * cp, st * cp, sp
-    T[:, 0, 1], T[:, 1, 1] = -st, ct
-    T[:, 0, 2], T[:, 1, 2], T[:, 2, 2] = -ct * sp, -st * sp, cp
-    return T
+    cp, sp = np.where(n > 0.0, dxy / n_safe, 1.0), d[2] / n_safe
+    # the 16 entries as rows, then one transposed copy: writing a column of (M, 4, 4) per entry is slower
+    C = np.zeros((16, M))
+    C[0], C[4], C[8] = ct * cp, st * cp, sp
+    C[1], C[5] = -st, ct
+    C[2], C[6], C[10] = -ct * sp, -st * sp, cp
+    C[3], C[7], C[11] = X.T
+    C[15] = 1.0
+    out: FloatArray = C.T.copy().reshape(M, 4, 4)
+    return out
 
 
 @dataclass
@@ -358,77 +371,45 @@ def virtual_obstacles(
     t2 = time.perf_counter()
     times["kinematics"] = t2 - t1
 
-    # the arm's boxes at every reachable position; the others' once
+    # the other arms' boxes once; the arm's at every reachable position, block by block
     arm_parts = _Parts.of([model.arms[k]])
-    q = sol.q[valid]
-    inst = sol.instrument[valid]
-    frames = _Chain.of([model.arms[k]]).frames(q[:, None, :], inst[:, None, 0], inst[:, None, 1])
-    moving = _world_boxes(frames, arm_parts)  # (Pa, 3, N)
+    chain = _Chain.of([model.arms[k]])
     fixed, given = model._cell_boxes(postures)  # (P, 3)
-    mlo, mhi = (m[0] for m in _arm_aabbs(moving, arm_parts))  # (3, N)
     flo, fhi = _arm_aabbs(fixed, model._parts)  # (A, 3)
-    t3 = time.perf_counter()
-    times["boxes"] = t3 - t2
-
-    names = model._parts.names
-    base = int(model._parts.starts[k])
-    other_names: list[str] = list(names)
-    hits = _Hits()
-    narrow = 0.0
-    table = model._pairs
-    for b, other in enumerate(model.arms):
-        if b == k:
-            sel = table.self_pair & (table.arm_i == k)
-            for i0, j0 in zip((table.i[sel] - base).tolist(), (table.j[sel] - base).tolist(), strict=True):
-                pos = np.flatnonzero(_overlap(moving.lo[i0], moving.hi[i0], moving.lo[j0], moving.hi[j0], axis=0))
-                if pos.size == 0:
-                    continue
-                tn = time.perf_counter()
-                i, j = np.full(pos.size, i0), np.full(pos.size, j0)
-                hit = _narrow(moving.take(i, pos), moving.take(j, pos), be)
-                hits.add(pos[hit], i[hit] + base, j[hit] + base)
-                narrow += time.perf_counter() - tn
-            continue
-        if not given[b]:
-            continue
-        # thesis 3.2: the robots' AABBs first
-        near = np.flatnonzero(_overlap(mlo, mhi, flo[b][:, None], fhi[b][:, None], axis=0))
-        if near.size == 0:
-            continue
-        ob = int(model._parts.starts[b])
-        nb = len(other.parts)
-        olo, ohi = fixed.lo[ob : ob + nb, :, None], fixed.hi[ob : ob + nb, :, None]  # (nb, 3, 1)
-        # each arm box against the other arm's AABB, then against each of its boxes
-        m_ok = _overlap(moving.lo[:, :, near], moving.hi[:, :, near], flo[b][:, None], fhi[b][:, None], axis=1)
-        for i0 in range(len(arm_parts.names)):
-            pos = near[m_ok[i0]]
-            if pos.size == 0:
-                continue
-            lo_i, hi_i = moving.lo[i0][:, pos], moving.hi[i0][:, pos]
-            j, r = np.nonzero(_overlap(lo_i[None], hi_i[None], olo, ohi, axis=1))  # (nb, n)
-            if r.size == 0:
-                continue
-            tn = time.perf_counter()
-            i, p_ = np.full(r.size, i0), pos[r]
-            hit = _narrow(moving.take(i, p_), fixed.take(j + ob), be)
-            hits.add(p_[hit], i[hit] + base, j[hit] + ob)
-            narrow += time.perf_counter() - tn
+    other_names: list[str] = list(model._parts.names)
+    scene_boxes: list[tuple[SceneObject, FloatArray, FloatArray]] = []
     if scene is not None:
         for obj in scene.objects:
             other_names.append(f"scene/{obj.name}")
             slo, shi = (v[:, None] for v in _scene_aabb(obj))
-            near = np.flatnonzero(_overlap(mlo, mhi, slo, shi, axis=0))
-            i, r = np.nonzero(_overlap(moving.lo[:, :, near], moving.hi[:, :, near], slo, shi, axis=1))
-            pos = near[r]
-            tn = time.perf_counter()
-            if pos.size:
-                hit = _scene_narrow(obj, moving.take(i, pos), be)
-                hits.add(pos[hit], i[hit] + base, np.full(int(hit.sum()), len(other_names) - 1, dtype=np.intp))
-            narrow += time.perf_counter() - tn
+            scene_boxes.append((obj, slo, shi))
+    hits = _Hits()
+    stage = {"boxes": time.perf_counter() - t2, "broad": 0.0, "narrow": 0.0}
+    for s0 in range(0, valid.size, _POSITION_BLOCK):
+        rows = valid[s0 : s0 + _POSITION_BLOCK]
+        _block_hits(
+            model,
+            k,
+            chain,
+            arm_parts,
+            sol.q[rows],
+            sol.instrument[rows],
+            fixed,
+            given,
+            flo,
+            fhi,
+            scene_boxes,
+            be,
+            s0,
+            hits,
+            stage,
+        )
+    times["boxes"] = stage["boxes"]
+    times["broad"] = stage["broad"]
+    times["narrow"] = stage["narrow"]
     t4 = time.perf_counter()
-    times["broad"] = t4 - t3 - narrow
-    times["narrow"] = narrow
 
+    names = model._parts.names
     hit_pos, hit_part, hit_other = hits.arrays()
     flat = valid[hit_pos]  # subcell index
     sub[flat] = ObstacleReason.COLLISION
@@ -452,6 +433,97 @@ def virtual_obstacles(
         counts=counts,
         timings=times,
     )
+
+
+#: Positions per block of the collision stages: the temporaries of a block stay in cache.
+_POSITION_BLOCK = 8192
+
+
+def _block_hits(
+    model: CellCollisionModel,
+    k: int,
+    chain: _Chain,
+    arm_parts: _Parts,
+    q: FloatArray,
+    inst: FloatArray,
+    fixed: _Boxes,
+    given: NDArray[np.bool_],
+    flo: FloatArray,
+    fhi: FloatArray,
+    scene_boxes: list[tuple[SceneObject, FloatArray, FloatArray]],
+    be: Backend,
+    offset: int,
+    hits: _Hits,
+    stage: dict[str, float],
+) -> None:
+    """Collisions of arm ``k`` at one block of positions (joints ``q`` (n, 6), ``inst`` (n, 4)).
+
+    Adds to ``hits`` with rows counted from ``offset`` and the stage times to ``stage`` (module docstring).
+    """
+    t0 = time.perf_counter()
+    frames = chain.frames(q[:, None, :], inst[:, None, 0], inst[:, None, 1])
+    moving = _world_boxes(frames, arm_parts)  # (Pa, 3, n)
+    mlo, mhi = (m[0] for m in _arm_aabbs(moving, arm_parts))  # (3, n)
+    t1 = time.perf_counter()
+    stage["boxes"] += t1 - t0
+    base = int(model._parts.starts[k])
+    narrow = 0.0
+    table = model._pairs
+    for b, other in enumerate(model.arms):
+        if b == k:
+            sel = table.self_pair & (table.arm_i == k)
+            for i0, j0 in zip((table.i[sel] - base).tolist(), (table.j[sel] - base).tolist(), strict=True):
+                pos = np.flatnonzero(_overlap(moving.lo[i0], moving.hi[i0], moving.lo[j0], moving.hi[j0], axis=0))
+                if pos.size == 0:
+                    continue
+                tn = time.perf_counter()
+                i, j = np.full(pos.size, i0), np.full(pos.size, j0)
+                if be == "numpy":
+                    hit = _narrow_arrays(_box_arrays(moving, i0, pos), _box_arrays(moving, j0, pos))
+                else:
+                    hit = _narrow(moving.take(i, pos), moving.take(j, pos), be)
+                hits.add(pos[hit] + offset, i[hit] + base, j[hit] + base)
+                narrow += time.perf_counter() - tn
+            continue
+        if not given[b]:
+            continue
+        # thesis 3.2: the robots' AABBs first
+        near = np.flatnonzero(_overlap(mlo, mhi, flo[b][:, None], fhi[b][:, None], axis=0))
+        if near.size == 0:
+            continue
+        ob = int(model._parts.starts[b])
+        nb = len(other.parts)
+        olo, ohi = fixed.lo[ob : ob + nb, :, None], fixed.hi[ob : ob + nb, :, None]  # (nb, 3, 1)
+        # each arm box against the other arm's AABB, then against each of its boxes
+        m_ok = _overlap(moving.lo[:, :, near], moving.hi[:, :, near], flo[b][:, None], fhi[b][:, None], axis=1)
+        for i0 in range(len(arm_parts.names)):
+            pos = near[m_ok[i0]]
+            if pos.size == 0:
+                continue
+            lo_i, hi_i = moving.lo[i0][:, pos], moving.hi[i0][:, pos]
+            j, r = np.nonzero(_overlap(lo_i[None], hi_i[None], olo, ohi, axis=1))  # (nb, n)
+            if r.size == 0:
+                continue
+            tn = time.perf_counter()
+            i, p_ = np.full(r.size, i0), pos[r]
+            if be == "numpy":
+                hit = _narrow_arrays(_box_arrays(moving, i0, p_), _fixed_box_arrays(fixed, j + ob))
+            else:
+                hit = _narrow(moving.take(i, p_), fixed.take(j + ob), be)
+            hits.add(p_[hit] + offset, i[hit] + base, j[hit] + ob)
+            narrow += time.perf_counter() - tn
+    for s, (obj, slo, shi) in enumerate(scene_boxes):
+        near = np.flatnonzero(_overlap(mlo, mhi, slo, shi, axis=0))
+        i, r = np.nonzero(_overlap(moving.lo[:, :, near], moving.hi[:, :, near], slo, shi, axis=1))
+        pos = near[r]
+        tn = time.perf_counter()
+        if pos.size:
+            hit = _scene_narrow(obj, moving.take(i, pos), be)
+            code = len(model._parts.names) + s  # index into the other names
+            hits.add(pos[hit] + offset, i[hit] + base, np.full(int(hit.sum()), code, dtype=np.intp))
+        narrow += time.perf_counter() - tn
+    stage["broad"] += time.perf_counter() - t1 - narrow
+    stage["narrow"] += narrow
 
 
 def _hit_tables(

@@ -93,6 +93,11 @@ Choices
   to get the ``2 pi`` equivalent nearest to it instead, so a servo loop does not see a
   jump of ``2 pi`` when the shaft roll passes 180 deg; the roll wheel's range
   (``roll_limits``, nominally about +-260 deg on EndoWrist instruments) allows it.
+* The batch kernel works on the frames' components and takes the cosines and sines
+  of ``theta``, ``phi``, ``alpha_F`` and ``beta_F`` from the vectors they are defined
+  by (``cos theta = dx / dxy`` ...) instead of building Euler matrices and multiplying
+  them; it agrees with the matrix form to rounding (about 1e-15) and runs in blocks
+  of ``_SOLVE_BLOCK`` poses so that its temporaries stay in cache.
 * Validity: ``d`` must exceed ``w`` by more than 1 nm, otherwise the wrist would have
   to pass through the port; the insertion depth ``|P L|`` must lie in
   ``[min_insertion, l)`` (the port lies on the shaft between the flange and the wrist);
@@ -132,6 +137,7 @@ Thesis slips corrected here
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass
 from enum import IntEnum
@@ -146,9 +152,6 @@ from shared.kinematics.transforms import (
     as_points,
     as_real,
     as_transform,
-    fixed_yzx_from_matrix,
-    matrix_from_euler_zyx,
-    matrix_from_euler_zyz,
     rot_y,
     rot_z,
     transform_from,
@@ -178,6 +181,8 @@ INSTRUMENT_JOINTS: tuple[str, ...] = ("roll", "wrist", "yaw", "jaw")
 _MIN_CLEARANCE = 1e-9
 #: Slack on joint limits (rad) so that a joint exactly at its limit survives round-off.
 _LIMIT_TOL = 1e-9
+#: Poses per call of the kernel in :func:`trocar_from_virtual_batch`.
+_SOLVE_BLOCK = 8192
 #: Below this ``hypot(z_x, z_y)`` of ``z_F``, ``alpha_F`` is undefined and set to 0.
 _ZYZ_SINGULAR = 1e-12
 
@@ -453,43 +458,58 @@ def _rigid_rows(T: FloatArray, tol: float = ORTHONORMAL_TOL) -> NDArray[np.bool_
     """Per-matrix check that ``T`` (..., 4, 4) is a finite rigid transform.
 
     The same test as :func:`~shared.kinematics.transforms.as_transform`, written with
-    column dot products: a batched ``R^T R`` and ``det`` cost several times more on
-    tens of thousands of 3x3 matrices.
+    column dot products on the 16 entries as contiguous component arrays: a batched
+    ``R^T R`` and ``det`` cost several times more on tens of thousands of 3x3 matrices.
     """
     finite = np.all(np.isfinite(T), axis=(-2, -1))
     Ts = np.where(finite[..., None, None], T, np.eye(4)) if not np.all(finite) else T
-    last = np.max(np.abs(Ts[..., 3, :] - np.array([0.0, 0.0, 0.0, 1.0])), axis=-1) <= tol
-    c0, c1, c2 = Ts[..., :3, 0], Ts[..., :3, 1], Ts[..., :3, 2]
-    gram = np.stack(
-        [
-            _dot(c0, c0) - 1.0,
-            _dot(c1, c1) - 1.0,
-            _dot(c2, c2) - 1.0,
-            _dot(c0, c1),
-            _dot(c0, c2),
-            _dot(c1, c2),
-        ],
-        axis=-1,
-    )
-    orth = np.max(np.abs(gram), axis=-1) <= tol
-    det = _dot(c0, _cross(c1, c2)) > 0.0
-    ok: NDArray[np.bool_] = finite & last & orth & det
+    C = _components(Ts)  # (16, ...): entry (r, c) at 4 r + c
+    last = np.maximum(np.maximum(np.abs(C[12]), np.abs(C[13])), np.maximum(np.abs(C[14]), np.abs(C[15] - 1.0)))
+    c0, c1, c2 = (C[0], C[4], C[8]), (C[1], C[5], C[9]), (C[2], C[6], C[10])
+    err = np.abs(_dot3(c0, c0) - 1.0)
+    for e in (_dot3(c1, c1) - 1.0, _dot3(c2, c2) - 1.0, _dot3(c0, c1), _dot3(c0, c2), _dot3(c1, c2)):
+        np.maximum(err, np.abs(e), out=err)
+    det = _dot3(c0, _cross3(c1, c2)) > 0.0
+    ok: NDArray[np.bool_] = finite & (last <= tol) & (err <= tol) & det
     return ok
 
 
-def _cross(a: FloatArray, b: FloatArray) -> FloatArray:
-    return np.stack(
-        [
-            a[..., 1] * b[..., 2] - a[..., 2] * b[..., 1],
-            a[..., 2] * b[..., 0] - a[..., 0] * b[..., 2],
-            a[..., 0] * b[..., 1] - a[..., 1] * b[..., 0],
-        ],
-        axis=-1,
-    )
+#: Rows per block when moving between ``(N, 16)`` and ``(16, N)``: a plain transposed copy of a large
+#: batch reads with a 128-byte stride and runs several times slower than blocks that stay in cache.
+_TRANSPOSE_BLOCK = 256
 
 
-def _dot(a: FloatArray, b: FloatArray) -> FloatArray:
-    out: FloatArray = np.einsum("...i,...i->...", a, b)
+def _components(T: FloatArray) -> FloatArray:
+    """The 16 entries of ``T`` (..., 4, 4) as one contiguous ``(16, ...)`` array, row-major entry order."""
+    flat = T.reshape(-1, 16)
+    n = flat.shape[0]
+    out = np.empty((16, n))
+    for s in range(0, n, _TRANSPOSE_BLOCK):
+        out[:, s : s + _TRANSPOSE_BLOCK] = flat[s : s + _TRANSPOSE_BLOCK].T
+    return out.reshape(16, *T.shape[:-2])
+
+
+_Vec = tuple[FloatArray, FloatArray, FloatArray]
+
+
+def _cross3(a: _Vec, b: _Vec) -> _Vec:
+    return (a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0])
+
+
+def _dot3(a: _Vec, b: _Vec) -> FloatArray:
+    out: FloatArray = a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
+    return out
+
+
+def _matrix_from_columns(x: _Vec, y: _Vec, z: _Vec, p: _Vec, shape: tuple[int, ...]) -> FloatArray:
+    """Transforms ``(*shape, 4, 4)`` from the columns of the rotation and the translation, component-wise."""
+    C = np.zeros((16, *shape))
+    for c, col in enumerate((x, y, z, p)):
+        for r in range(3):
+            C[4 * r + c] = col[r]
+    C[15] = 1.0
+    # entries lead in C; one transposed copy (contiguous reads) puts them last
+    out: FloatArray = np.moveaxis(C, 0, -1).copy().reshape(*shape, 4, 4)
     return out
 
 
@@ -501,8 +521,16 @@ def _solve(
     invalid: NDArray[np.bool_],
     g: InstrumentGeometry,
 ) -> TrocarSolution:
-    """The trocar kernel on broadcast inputs of batch shape ``(...)``; never raises."""
+    """The trocar kernel on broadcast inputs of batch shape ``(...)``; never raises.
+
+    Written on the components of the frames (``(...)`` arrays per coordinate) with
+    the cosines and sines of the Euler angles of thesis 3.3.4 taken from the vectors
+    they come from rather than from the angles, and the matrix products written out
+    on the entries that are used: batched 3x3 products and trigonometry are most of
+    the cost on large batches. The angles and frames are those of the module docstring.
+    """
     l, w = g.shaft_length, g.wrist_length
+    shape = invalid.shape
     # Rows that cannot be solved are replaced by a harmless pose (V at the origin
     # looking along x, the port behind it at mid insertion) so that no NaN or division
     # by zero runs through the kernel; their outputs are set to NaN at the end.
@@ -518,47 +546,88 @@ def _solve(
         T = np.where(too_close[..., None, None], np.eye(4), T)
         P = np.where(too_close[..., None], P_safe, P)
 
-    R_0V = T[..., :3, :3]
-    V = T[..., :3, 3]
-    dv = V - P
-    d = np.linalg.norm(dv, axis=-1)
+    C = _components(T)
+    x_V, y_V, z_V = (C[0], C[4], C[8]), (C[1], C[5], C[9]), (C[2], C[6], C[10])
+    V = (C[3], C[7], C[11])
+    Pc = np.broadcast_to(np.moveaxis(P, -1, 0), (3, *shape))
+    dx, dy, dz = V[0] - Pc[0], V[1] - Pc[1], V[2] - Pc[2]
+    d = np.sqrt(dx * dx + dy * dy + dz * dz)
 
-    # thesis 3.3.4 fig. 3.13: Z-Y-X Euler (theta, -phi, 0), x_I along P -> V
-    theta = np.arctan2(dv[..., 1], dv[..., 0])
-    phi = np.arctan2(dv[..., 2], np.hypot(dv[..., 0], dv[..., 1]))
-    R_0I = matrix_from_euler_zyx(theta, -phi, np.zeros_like(theta))
+    # thesis 3.3.4 fig. 3.13: R_0I = Rz(theta) Ry(-phi), theta = atan2(dy, dx), phi = atan2(dz, dxy);
+    # cos and sin of both from d, columns x_I = (ct cp, st cp, sp), y_I = (-st, ct, 0), z_I = (-ct sp, -st sp, cp)
+    dxy = np.sqrt(dx * dx + dy * dy)  # np.hypot is several times slower, and no overflow is possible here
+    flat = dxy > 0.0
+    dxy_safe = np.where(flat, dxy, 1.0)
+    ct, st = dx / dxy_safe, dy / dxy_safe
+    if not np.all(flat):
+        # V straight above or below P: theta is whatever atan2 gives for the signed zeros
+        theta = np.arctan2(dy, dx)
+        ct, st = np.where(flat, ct, np.cos(theta)), np.where(flat, st, np.sin(theta))
+    cp, sp = dxy / d, dz / d
+    x_I = (ct * cp, st * cp, sp)
+    y_I = (-st, ct, np.zeros(shape))
+    z_I = (-ct * sp, -st * sp, cp)
 
-    # thesis 3.3.4: Y-Z-X fixed angles of the rotation relative to I (slip: R_0I^T R_0V)
-    alpha_v, beta_v, gamma_v = fixed_yzx_from_matrix(np.swapaxes(R_0I, -1, -2) @ R_0V)
+    # thesis 3.3.4: Y-Z-X fixed angles of R_IV = R_0I^T R_0V (slip: not R_0V R_0I^T); entry (i, j) is
+    # column i of R_0I dotted with column j of R_0V, and only the entries the extraction reads are formed
+    R00, R01, R02 = _dot3(x_I, x_V), _dot3(x_I, y_V), _dot3(x_I, z_V)
+    R11 = y_I[0] * y_V[0] + y_I[1] * y_V[1]
+    R21 = _dot3(z_I, y_V)
+    cb_v = np.sqrt(R00 * R00 + R02 * R02)
+    beta_v = np.arctan2(-R01, cb_v)
+    singular = cb_v < 1e-12  # as fixed_yzx_from_matrix
+    alpha_v = np.arctan2(R02, R00)
+    gamma_v = np.arctan2(R21, R11)
+    if np.any(singular):
+        alpha_v = np.where(singular, np.arctan2(-_dot3(z_I, x_V), _dot3(z_I, z_V)), alpha_v)
+        gamma_v = np.where(singular, 0.0, gamma_v)
     yaw = alpha_v
     wrist = wrist_angle_from_triangle(beta_v, d, w)
 
-    # thesis 3.3.4: back-rotate by -alpha_M to the wrist frame, step back along x_W
-    R_0W = R_0V @ rot_y(-yaw)
-    x_W = R_0W[..., :, 0]
-    z_W = R_0W[..., :, 2]
-    L = V - w * x_W
-    s = L - P
-    insertion = np.linalg.norm(s, axis=-1)
-    z_F = s / np.maximum(insertion, _MIN_CLEARANCE)[..., None]
+    # thesis 3.3.4: back-rotate by -alpha_M to the wrist frame, R_0W = R_0V Ry(-yaw), step back along x_W
+    ca, sa = np.cos(yaw), np.sin(yaw)
+    x_W = (ca * x_V[0] + sa * z_V[0], ca * x_V[1] + sa * z_V[1], ca * x_V[2] + sa * z_V[2])
+    z_W = (ca * z_V[0] - sa * x_V[0], ca * z_V[1] - sa * x_V[1], ca * z_V[2] - sa * x_V[2])
+    L = (V[0] - w * x_W[0], V[1] - w * x_W[1], V[2] - w * x_W[2])
+    s = (L[0] - Pc[0], L[1] - Pc[1], L[2] - Pc[2])
+    insertion = np.sqrt(_dot3(s, s))
+    inv = 1.0 / np.maximum(insertion, _MIN_CLEARANCE)
+    z_F = (s[0] * inv, s[1] * inv, s[2] * inv)
 
-    # thesis 3.3.4: Z-Y-Z Euler angles of the flange from its z axis
-    hxy = np.hypot(z_F[..., 0], z_F[..., 1])
-    alpha_f = np.where(hxy > _ZYZ_SINGULAR, np.arctan2(z_F[..., 1], z_F[..., 0]), 0.0)
-    beta_f = np.arctan2(hxy, z_F[..., 2])
-    y_F0 = np.stack([-np.sin(alpha_f), np.cos(alpha_f), np.zeros_like(alpha_f)], axis=-1)
-    y_S = _cross(z_W, z_F)
-    y_S = y_S / np.linalg.norm(y_S, axis=-1, keepdims=True)
-    # thesis fig. 3.15: shaft roll carrying y_F0 (gamma_M = 0) onto the shaft frame's y
-    gamma_m = np.arctan2(_dot(_cross(y_F0, y_S), z_F), _dot(y_F0, y_S))
+    # thesis 3.3.4: Z-Y-Z Euler angles (alpha_F, beta_F) of the flange from its z axis, as cos and sin:
+    # alpha_F = atan2(z_y, z_x) (0 below the singular threshold), beta_F = atan2(hypot(z_x, z_y), z_z)
+    hxy = np.sqrt(z_F[0] * z_F[0] + z_F[1] * z_F[1])
+    regular = hxy > _ZYZ_SINGULAR
+    h_safe = np.where(regular, hxy, 1.0)
+    caf = np.where(regular, z_F[0] / h_safe, 1.0)
+    saf = np.where(regular, z_F[1] / h_safe, 0.0)
+    r = np.sqrt(hxy * hxy + z_F[2] * z_F[2])
+    cbf, sbf = z_F[2] / r, hxy / r
+    y_F0 = (-saf, caf)  # parallel to the xy0-plane: no z component
+    n_S = _cross3(z_W, z_F)
+    inv = 1.0 / np.sqrt(_dot3(n_S, n_S))
+    y_S = (n_S[0] * inv, n_S[1] * inv, n_S[2] * inv)
+    # thesis fig. 3.15: shaft roll carrying y_F0 (gamma_M = 0) onto the shaft frame's y; y_F0 x y_S . z_F
+    # and y_F0 . y_S written out with the zero z component of y_F0
+    sin_m = (y_F0[1] * y_S[2]) * z_F[0] - (y_F0[0] * y_S[2]) * z_F[1] + (y_F0[0] * y_S[1] - y_F0[1] * y_S[0]) * z_F[2]
+    gamma_m = np.arctan2(sin_m, y_F0[0] * y_S[0] + y_F0[1] * y_S[1])
     if roll_hint is not None:
         gamma_m = roll_hint + wrap_angle(gamma_m - roll_hint)
     gamma_f = g.flange_roll_share * gamma_m
     roll = gamma_m - gamma_f  # gamma_M = gamma'_M + gamma_F
 
+    # thesis 3.3.4: R_0F = Rz(alpha_F) Ry(beta_F) Rz(gamma_F) on its columns: Rz(alpha_F) Ry(beta_F) has
+    # x = (ca cb, sa cb, -sb), y = y_F0, z = (ca sb, sa sb, cb); Rz(gamma_F) turns x and y about z
+    cg, sg = np.cos(gamma_f), np.sin(gamma_f)
+    a0 = (caf * cbf, saf * cbf, -sbf)
+    a1 = (-saf, caf, np.zeros(shape))
+    x_F = (a0[0] * cg + a1[0] * sg, a0[1] * cg + a1[1] * sg, a0[2] * cg)
+    y_F = (a1[0] * cg - a0[0] * sg, a1[1] * cg - a0[1] * sg, -(a0[2] * sg))
+    z_Fr = (caf * sbf, saf * sbf, cbf)
     # thesis 3.3.4: 0_F T, translation L - l z_F (slip: L_x in every row)
-    T_0_F = transform_from(matrix_from_euler_zyz(alpha_f, beta_f, gamma_f), L - l * z_F)
-    T_0_I = transform_from(R_0I, V)
+    F = (L[0] - l * z_F[0], L[1] - l * z_F[1], L[2] - l * z_F[2])
+    T_0_F = _matrix_from_columns(x_F, y_F, z_Fr, F, shape)
+    T_0_I = _matrix_from_columns(x_I, y_I, z_I, V, shape)
 
     def outside(value: FloatArray, joint: str) -> NDArray[np.bool_]:
         lo, hi = g.limits(joint)
@@ -567,7 +636,7 @@ def _solve(
 
     bad_insertion = (insertion < g.min_insertion) | (insertion >= l)
     bad_joint = outside(roll, "roll") | outside(wrist, "wrist") | outside(yaw, "yaw") | outside(jaw, "jaw")
-    status = np.full(invalid.shape, TrocarStatus.OK, dtype=np.int8)
+    status = np.full(shape, TrocarStatus.OK, dtype=np.int8)
     status[bad_joint] = TrocarStatus.INSTRUMENT_LIMIT
     status[bad_insertion] = TrocarStatus.INSERTION
     status[too_close] = TrocarStatus.TOO_CLOSE_TO_PORT
@@ -580,7 +649,7 @@ def _solve(
         out: FloatArray = np.where(mask, np.nan, a)
         return out
 
-    jaw_b = np.broadcast_to(jaw, invalid.shape)
+    jaw_b = np.broadcast_to(jaw, shape)
     return TrocarSolution(
         T_0_F=blank(T_0_F),
         T_0_I=blank(T_0_I),
@@ -592,7 +661,7 @@ def _solve(
         yaw=blank(yaw),
         gamma_m=blank(gamma_m),
         gamma_f=blank(gamma_f),
-        wrist_point=blank(L),
+        wrist_point=blank(np.stack(L, axis=-1)),
         insertion=blank(insertion),
         valid=status == TrocarStatus.OK,
         status=status,
@@ -637,16 +706,36 @@ def trocar_from_virtual_batch(
     except ValueError as exc:
         detail = ", ".join(f"{k} {v}" for k, v in shapes.items())
         raise InvalidInput(f"Batch shapes do not broadcast: {detail}", field="port") from exc
-    T = np.broadcast_to(T, (*batch, 4, 4))
-    P = np.broadcast_to(P, (*batch, 3))
-    j = np.broadcast_to(j, batch)
-    invalid = ~_rigid_rows(T) | ~np.all(np.isfinite(P), axis=-1) | ~np.isfinite(j)
+    n = math.prod(batch)
+    T = np.broadcast_to(T, (*batch, 4, 4)).reshape(n, 4, 4)
+    P = np.broadcast_to(P, (*batch, 3)).reshape(n, 3)
+    j = np.broadcast_to(j, batch).reshape(n)
     if h is not None:
-        h = np.broadcast_to(h, batch)
-        invalid = invalid | ~np.isfinite(h)
-        h = np.where(invalid, 0.0, h)
-    j = np.where(invalid, geometry.jaw_limits[0], j)
-    return _solve(T, P, j, h, invalid, geometry)
+        h = np.broadcast_to(h, batch).reshape(n)
+    # blocks whose temporaries stay in cache: about twice as fast as one pass over a large batch
+    parts = []
+    for s in range(0, max(n, 1), _SOLVE_BLOCK):
+        sl = slice(s, s + _SOLVE_BLOCK)
+        Tb, Pb, jb = T[sl], P[sl], j[sl]
+        invalid = ~_rigid_rows(Tb) | ~np.all(np.isfinite(Pb), axis=-1) | ~np.isfinite(jb)
+        hb = None
+        if h is not None:
+            invalid = invalid | ~np.isfinite(h[sl])
+            hb = np.where(invalid, 0.0, h[sl])
+        jb = np.where(invalid, geometry.jaw_limits[0], jb)
+        parts.append(_solve(Tb, Pb, jb, hb, invalid, geometry))
+    if len(parts) == 1:
+        sol = parts[0]
+    else:
+        sol = TrocarSolution(
+            **{f.name: np.concatenate([getattr(b, f.name) for b in parts]) for f in dataclasses.fields(TrocarSolution)}
+        )
+    return TrocarSolution(
+        **{
+            f.name: getattr(sol, f.name).reshape(*batch, *getattr(sol, f.name).shape[1:])
+            for f in dataclasses.fields(sol)
+        }
+    )
 
 
 def trocar_from_virtual(

@@ -259,3 +259,45 @@ def test_other_models_load(name: str) -> None:
     m = CellCollisionModel.from_cell(cell)
     assert {n.split("/")[0] for n in m.names} == {a.name for a in cell.arms}
     assert not m.check(_home(cell)).collides
+
+
+def test_component_narrow_phase_equals_obb_overlap(aramis: CellConfig, model: CellCollisionModel) -> None:
+    """The narrow phase on component rows (virtual obstacles) decides every pair as obb_overlap does."""
+    from shared.collision.models import _box_arrays, _Chain, _fixed_box_arrays, _narrow_arrays, _Parts, _world_boxes
+    from shared.collision.obb import obb_overlap
+
+    rng = np.random.default_rng(17)
+    arm = model.arms[0]
+    lim = arm.robot.joint_limits
+    n = 4000
+    q = rng.uniform(lim[:, 0], lim[:, 1], size=(n, 6))
+    inst = rng.uniform(-1.0, 1.0, size=(n, 2))
+    moving = _world_boxes(_Chain.of([arm]).frames(q[:, None], inst[:, None, 0], inst[:, None, 1]), _Parts.of([arm]))
+    fixed, _ = model._cell_boxes(_random_postures(aramis, rng))
+    P = len(model.names)
+    for i0 in range(len(arm.parts)):
+        pos = rng.integers(0, n, size=3000)
+        j = rng.integers(0, P, size=pos.size)
+        got = _narrow_arrays(_box_arrays(moving, i0, pos), _fixed_box_arrays(fixed, j))
+        want = obb_overlap(moving.take(np.full(pos.size, i0), pos), fixed.take(j))
+        assert np.array_equal(got, want)
+        j0 = (i0 + 3) % len(arm.parts)
+        got = _narrow_arrays(_box_arrays(moving, i0, pos), _box_arrays(moving, j0, pos))
+        want = obb_overlap(moving.take(np.full(pos.size, i0), pos), moving.take(np.full(pos.size, j0), pos))
+        assert np.array_equal(got, want)
+
+
+def test_aabb_overlap_per_coordinate_equals_the_reduction() -> None:
+    from shared.collision.models import _overlap
+
+    rng = np.random.default_rng(5)
+    lo1 = rng.uniform(-1, 1, size=(4, 3, 500))
+    hi1 = lo1 + rng.uniform(0, 1, size=lo1.shape)
+    lo2 = rng.uniform(-1, 1, size=(4, 3, 1))
+    hi2 = lo2 + rng.uniform(0, 1, size=lo2.shape)
+    hi2[0, 0, 0] = lo1[0, 0, 0]  # touching counts
+    want = np.all((lo1 <= hi2) & (lo2 <= hi1), axis=1)
+    assert np.array_equal(_overlap(lo1, hi1, lo2, hi2, axis=1), want)
+    assert np.array_equal(_overlap(lo1, hi1, lo2, hi2, axis=-2), want)
+    a, b = np.moveaxis(lo1, 1, -1), np.moveaxis(hi1, 1, -1)
+    assert np.array_equal(_overlap(a, b, a[0, 0], b[0, 0]), np.all((a <= b[0, 0]) & (a[0, 0] <= b), axis=-1))

@@ -226,3 +226,23 @@ def test_bad_input_names_the_field(aramis: CellConfig, model: CellCollisionModel
     with pytest.raises(InvalidInput) as exc:
         virtual_obstacles(aramis, "arm1", grid, {"arm1": home}, model=model)
     assert exc.value.field == "postures[arm1]"
+
+
+def test_position_blocks_do_not_change_the_map(
+    aramis: CellConfig, model: CellCollisionModel, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    import shared.collision.virtual_obstacles as vo
+
+    grid = _grid_in_front(aramis, 10, 0.05, 0.07)
+    intruder = _straight(aramis, "arm2", grid.cell_centres()[7, 5])
+    scene = Scene(
+        (Box("plate", transform_from(np.eye(3), grid.cell_centres()[2, 2]), np.array([0.004, 0.004, 0.004])),)
+    )
+    whole = virtual_obstacles(aramis, "arm1", grid, {"arm2": intruder}, scene, model=model)
+    monkeypatch.setattr(vo, "_POSITION_BLOCK", 37)
+    blocks = virtual_obstacles(aramis, "arm1", grid, {"arm2": intruder}, scene, model=model)
+    assert whole.counts["COLLISION"] > 1
+    assert any("scene/plate" in h for h in whole.hit.values())
+    assert np.array_equal(whole.subcell_reason, blocks.subcell_reason)
+    assert np.array_equal(whole.mask, blocks.mask)
+    assert whole.hit == blocks.hit and whole.pairs == blocks.pairs

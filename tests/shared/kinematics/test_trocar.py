@@ -609,3 +609,56 @@ def test_non_numeric_input_names_the_argument() -> None:
     with pytest.raises(InvalidInput, match="roll as real numbers") as ei:
         instrument_pose_from_joints(np.eye(4), "r", 0.0, 0.0, GEOM)
     assert ei.value.field == "roll"
+
+
+def _matrix_form(T_0_V: Array, port: Array, geometry: InstrumentGeometry) -> dict[str, Array]:
+    """Thesis 3.3.4 step by step with rotation matrices (Euler products), as the module docstring states it."""
+    V, R_0V = T_0_V[..., :3, 3], T_0_V[..., :3, :3]
+    d = V - port
+    R_0I = (_rz(np.arctan2(d[..., 1], d[..., 0])) @ _ry(-np.arctan2(d[..., 2], np.hypot(d[..., 0], d[..., 1]))))[
+        ..., :3, :3
+    ]
+    alpha_v, beta_v, gamma_v = fixed_yzx_from_matrix(np.swapaxes(R_0I, -1, -2) @ R_0V)
+    wrist = wrist_angle_from_triangle(beta_v, np.linalg.norm(d, axis=-1), geometry.wrist_length)
+    R_0W = R_0V @ _ry(-alpha_v)[..., :3, :3]
+    L = V - geometry.wrist_length * R_0W[..., :, 0]
+    z_F = (L - port) / np.linalg.norm(L - port, axis=-1, keepdims=True)
+    a_f = np.arctan2(z_F[..., 1], z_F[..., 0])
+    b_f = np.arctan2(np.hypot(z_F[..., 0], z_F[..., 1]), z_F[..., 2])
+    y_F0 = (_rz(a_f) @ _ry(b_f))[..., :3, 1]
+    y_S = np.cross(R_0W[..., :, 2], z_F)
+    y_S /= np.linalg.norm(y_S, axis=-1, keepdims=True)
+    gamma_m = _signed_angle(y_F0, y_S, z_F)
+    gamma_f = geometry.flange_roll_share * gamma_m
+    R_0F = (_rz(a_f) @ _ry(b_f) @ _rz(gamma_f))[..., :3, :3]
+    return {
+        "alpha_v": alpha_v,
+        "beta_v": beta_v,
+        "gamma_v": gamma_v,
+        "wrist": wrist,
+        "gamma_m": gamma_m,
+        "roll": gamma_m - gamma_f,
+        "R_0F": R_0F,
+        "F": L - geometry.shaft_length * z_F,
+        "R_0I": R_0I,
+    }
+
+
+@pytest.mark.parametrize("share", [0.0, 0.4, 1.0])
+def test_batch_kernel_equals_the_matrix_form(share: float) -> None:
+    """The written-out kernel (cosines from vectors, products on entries) equals the Euler-matrix form."""
+    g = InstrumentGeometry(shaft_length=L_SHAFT, wrist_length=W_WRIST, min_insertion=0.02, flange_roll_share=share)
+    rng = np.random.default_rng(31)
+    t = _targets(rng, N, g, flange_roll=True)
+    # more rows than one kernel block, so the blocks are stitched together as well
+    T = np.concatenate([t["T_0_V"]] * 2)
+    port = np.concatenate([t["port"]] * 2)
+    sol = trocar_from_virtual_batch(T, port, g)
+    ref = _matrix_form(T, port, g)
+    assert np.all(sol.valid)
+    for name in ("alpha_v", "beta_v", "gamma_v", "wrist", "gamma_m", "roll"):
+        assert np.max(np.abs(_wrap(getattr(sol, name) - ref[name]))) < 1e-12, name
+    assert np.max(np.abs(sol.T_0_F[:, :3, :3] - ref["R_0F"])) < 1e-12
+    assert np.max(np.abs(sol.T_0_F[:, :3, 3] - ref["F"])) < 1e-12
+    assert np.max(np.abs(sol.T_0_I[:, :3, :3] - ref["R_0I"])) < 1e-12
+    assert np.array_equal(sol.T_0_F[:, 3], np.broadcast_to([0.0, 0.0, 0.0, 1.0], (2 * N, 4)))
