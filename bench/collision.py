@@ -11,7 +11,10 @@ Prints (read by a program, keep the format; the last three lines)::
   its port, the other three arms at their home postures (straight instrument
   7 cm inside each port). Both timings run the whole map: poses, trocar
   kinematics and robot IK, the boxes, the broad phase, the narrow phase and the
-  post-processing; the NumPy time is the best of ``--repeats`` runs, the fcl
+  post-processing. Ours is the default backend ("fast": the compiled kernel
+  where numba is installed, else NumPy; a line names the one that ran, and a
+  warm-up run first keeps numba's compile or cache load out of the timing), the
+  best of ``--repeats`` runs; the fcl
   time (the same pipeline with python-fcl doing the narrow phase) one run, or
   a run on ``--fcl-rows`` rows of the grid scaled to the whole grid. The lines
   before the result name the stages and where the time goes.
@@ -36,7 +39,12 @@ from shared.cell import CellConfig, arm_kinematics, load_cell
 from shared.collision.fcl_backend import fcl_obb_overlap
 from shared.collision.models import CellCollisionModel
 from shared.collision.obb import OBBs, obb_overlap
-from shared.collision.virtual_obstacles import SimulationGrid, VirtualObstacleMap, virtual_obstacles
+from shared.collision.virtual_obstacles import (
+    SimulationGrid,
+    VirtualObstacleMap,
+    obstacle_backend,
+    virtual_obstacles,
+)
 from shared.kinematics.chain import arm_joints_from_instrument_pose, nominal_shaft_direction
 from shared.kinematics.transforms import matrix_from_quaternion, transform_from
 
@@ -77,7 +85,8 @@ def bench_virtual_obstacles(
 ) -> tuple[float, float, VirtualObstacleMap, VirtualObstacleMap, bool]:
     postures = {n: p for n, p in home_postures(cell).items() if n != "arm1"}
     grid = port_grid(cell, "arm1", size)
-    virtual_obstacles(cell, "arm1", port_grid(cell, "arm1", size, rows=2), postures, model=model)  # warm-up
+    # warm-up: numba compiles (or loads its cache) on the first call
+    virtual_obstacles(cell, "arm1", port_grid(cell, "arm1", size, rows=2), postures, model=model)
     best = np.inf
     ours = None
     for _ in range(repeats):
@@ -172,13 +181,20 @@ def main(argv: Sequence[str] = ()) -> int:
         f"virtual_obstacles: ARAMIS arm1, {GRID}x{GRID} cells x {SUBCELLS}x{SUBCELLS} subcells, "
         f"{args.grid_size * 100:.0f} cm square 7 cm below the port, arms 2-4 at home; IK included in both"
     )
-    print(f"virtual_obstacles: numpy stages of the best run (ms): {_stages(ours)}")
+    backend = obstacle_backend()
+    if backend == "fast":
+        import numba
+
+        print(f"virtual_obstacles: backend fast (numba {numba.__version__} kernel for boxes, broad and narrow phase)")
+    else:
+        print("virtual_obstacles: backend numpy (numba is not installed)")
+    print(f"virtual_obstacles: {backend} stages of the best run (ms): {_stages(ours)}")
     print(f"virtual_obstacles: fcl stages (ms): {_stages(ref)}")
     print(f"virtual_obstacles: cells {ours.counts}")
     if args.fcl_rows < GRID:
         print(f"virtual_obstacles: fcl timed on {args.fcl_rows} of {GRID} grid rows and scaled to the whole grid")
     else:
-        print(f"virtual_obstacles: numpy and fcl masks {'agree' if same else 'DIFFER'}")
+        print(f"virtual_obstacles: {backend} and fcl masks {'agree' if same else 'DIFFER'}")
 
     A, B = agreement_pairs(args.pairs, rng)
     ours_hit = obb_overlap(A, B)

@@ -55,6 +55,15 @@ Choices
   of the frames (:func:`~shared.collision.models._narrow_arrays`); both give the
   same decisions as one pass through :func:`~shared.collision.obb.obb_overlap`. The CPU path is the
   product; there is no GPU path.
+* Backends. ``"numpy"`` is the reference above. ``"fast"`` (the default) runs
+  the boxes, the broad phase and the narrow phase of each block as one compiled
+  loop (:mod:`shared.collision._numba`) where numba is installed
+  (``aramis[fast]``) and is ``"numpy"`` otherwise; it gives the same hits,
+  position by position, as the reference (the same operations in the same
+  order; tested on random input). Its stage times count the frames and boxes as
+  "boxes", the fused broad and narrow phase as "broad", and only the NumPy test
+  of spheres (not a box test, left to the reference) as "narrow". ``"fcl"`` runs
+  the reference broad phase with python-fcl's narrow phase, for comparison.
 """
 
 from __future__ import annotations
@@ -63,11 +72,13 @@ import time
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from enum import IntEnum
+from typing import Literal
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from shared.cell import CellConfig, arm_kinematics
+from shared.collision import _numba
 from shared.collision.models import (
     Backend,
     CellCollisionModel,
@@ -85,17 +96,19 @@ from shared.collision.models import (
     _scene_narrow,
     _world_boxes,
 )
-from shared.collision.scene import Scene, SceneObject
+from shared.collision.scene import Scene, SceneObject, Sphere, bounding_obb
 from shared.errors import InvalidInput
 from shared.kinematics.chain import ArmStatus, arm_joints_from_instrument_pose_batch
 from shared.kinematics.transforms import FloatArray, as_rotation
 
 __all__ = [
+    "ObstacleBackend",
     "ObstacleReason",
     "SimulationGrid",
     "VirtualObstacleMap",
     "grow_to_nast2d",
     "nast2d_violations",
+    "obstacle_backend",
     "virtual_obstacles",
 ]
 
@@ -332,7 +345,7 @@ def virtual_obstacles(
     *,
     model: CellCollisionModel | None = None,
     orientation: ArrayLike | None = None,
-    backend: Backend = "numpy",
+    backend: ObstacleBackend = "fast",
 ) -> VirtualObstacleMap:
     """Virtual obstacles for the instrument of ``arm`` moving on ``grid`` (thesis 5.7.5).
 
@@ -344,9 +357,10 @@ def virtual_obstacles(
     scene       : objects in the cell ("scene/<name>")
     model       : the cell's collision model (built from ``cell`` when None)
     orientation : (3, 3) fixed instrument rotation ``R_0V`` for every subcell; default: straight along the shaft
-    backend     : "numpy" or "fcl" for the narrow phase
+    backend     : "fast" (the compiled kernel of :mod:`shared.collision._numba` where numba is installed, else
+                  "numpy"), "numpy" (the reference) or "fcl" (python-fcl for the narrow phase)
     """
-    be = _check_backend(backend)
+    be = _check_obstacle_backend(backend)
     times: dict[str, float] = {}
     t0 = time.perf_counter()
     if model is None:
@@ -385,8 +399,13 @@ def virtual_obstacles(
             scene_boxes.append((obj, slo, shi))
     hits = _Hits()
     stage = {"boxes": time.perf_counter() - t2, "broad": 0.0, "narrow": 0.0}
+    kernel = _KernelData.of(model, k, fixed, given, flo, fhi, scene) if be == "fast" else None
+    be_ref: Backend = "numpy" if be == "fast" else be
     for s0 in range(0, valid.size, _POSITION_BLOCK):
         rows = valid[s0 : s0 + _POSITION_BLOCK]
+        if kernel is not None:
+            _fast_block_hits(kernel, chain, arm_parts, sol.q[rows], sol.instrument[rows], s0, hits, stage)
+            continue
         _block_hits(
             model,
             k,
@@ -399,7 +418,7 @@ def virtual_obstacles(
             flo,
             fhi,
             scene_boxes,
-            be,
+            be_ref,
             s0,
             hits,
             stage,
@@ -437,6 +456,158 @@ def virtual_obstacles(
 
 #: Positions per block of the collision stages: the temporaries of a block stay in cache.
 _POSITION_BLOCK = 8192
+
+#: Backends of :func:`virtual_obstacles`: those of the cell check and "fast" (module docstring).
+ObstacleBackend = Literal["fast", "numpy", "fcl"]
+
+
+def _check_obstacle_backend(backend: str) -> Backend | Literal["fast"]:
+    if backend == "fast":
+        return "fast" if _numba.AVAILABLE else "numpy"
+    if backend not in ("numpy", "fcl"):
+        raise InvalidInput(f"Unknown collision backend {backend!r}; expected 'fast', 'numpy' or 'fcl'", field="backend")
+    return _check_backend(backend)
+
+
+def obstacle_backend(backend: str = "fast") -> str:
+    """The backend :func:`virtual_obstacles` runs for ``backend``: "fast" falls back to "numpy" without numba."""
+    return _check_obstacle_backend(backend)
+
+
+@dataclass(frozen=True)
+class _KernelData:
+    """What the compiled kernel compares the arm with, for every position (:func:`collision_hits`'s arguments).
+
+    Boxes come in groups: each other arm given a posture (the arm's AABB, then its part boxes, codes = their
+    global part index) and each scene object tested by its bounding box (one box, code = its index into the
+    other names). Spheres are left to the NumPy path.
+    """
+
+    base: int
+    self_pairs: tuple[NDArray[np.intp], NDArray[np.intp]]
+    groups: tuple[FloatArray, FloatArray, NDArray[np.intp], NDArray[np.bool_]]
+    others: tuple[FloatArray, FloatArray, FloatArray, FloatArray, FloatArray, NDArray[np.intp]]
+    spheres: tuple[tuple[SceneObject, FloatArray, FloatArray, int], ...]
+
+    @staticmethod
+    def of(
+        model: CellCollisionModel,
+        k: int,
+        fixed: _Boxes,
+        given: NDArray[np.bool_],
+        flo: FloatArray,
+        fhi: FloatArray,
+        scene: Scene | None,
+    ) -> _KernelData:
+        base = int(model._parts.starts[k])
+        table = model._pairs
+        sel = table.self_pair & (table.arm_i == k)
+        g_lo: list[FloatArray] = []
+        g_hi: list[FloatArray] = []
+        start = [0]
+        swap: list[bool] = []
+        codes: list[int] = []
+        axes: list[FloatArray] = []
+        centre: list[FloatArray] = []
+        half: list[FloatArray] = []
+        b_lo: list[FloatArray] = []
+        b_hi: list[FloatArray] = []
+        for b, other in enumerate(model.arms):
+            if b == k or not given[b]:
+                continue
+            ob = int(model._parts.starts[b])
+            idx = np.arange(ob, ob + len(other.parts))
+            g_lo.append(flo[b])
+            g_hi.append(fhi[b])
+            start.append(start[-1] + idx.size)
+            swap.append(False)
+            codes.extend(idx.tolist())
+            axes.extend(fixed.frames[fixed.frame[idx], :3, :, fixed.arm[idx]])  # (3 axes, 3 components) each
+            centre.extend(fixed.centre[idx])
+            half.extend(fixed.half[idx])
+            b_lo.extend(fixed.lo[idx])
+            b_hi.extend(fixed.hi[idx])
+        spheres: list[tuple[SceneObject, FloatArray, FloatArray, int]] = []
+        n_names = len(model._parts.names)
+        for s, obj in enumerate(scene.objects if scene is not None else ()):
+            slo, shi = _scene_aabb(obj)
+            if isinstance(obj, Sphere):
+                spheres.append((obj, slo[:, None], shi[:, None], n_names + s))
+                continue
+            box = bounding_obb(obj)
+            g_lo.append(slo)
+            g_hi.append(shi)
+            start.append(start[-1] + 1)
+            swap.append(True)
+            codes.append(n_names + s)
+            axes.append(np.asarray(box.R, dtype=np.float64).reshape(3, 3).T)
+            centre.append(np.asarray(box.centre, dtype=np.float64).reshape(3))
+            half.append(np.asarray(box.half, dtype=np.float64).reshape(3))
+            b_lo.append(slo)
+            b_hi.append(shi)
+
+        def rows(v: list[FloatArray], shape: tuple[int, ...]) -> FloatArray:
+            return np.array(v, dtype=np.float64).reshape(-1, *shape)
+
+        return _KernelData(
+            base=base,
+            self_pairs=(table.i[sel] - base, table.j[sel] - base),
+            groups=(rows(g_lo, (3,)), rows(g_hi, (3,)), np.array(start, dtype=np.intp), np.array(swap, dtype=bool)),
+            others=(
+                rows(b_lo, (3,)),
+                rows(b_hi, (3,)),
+                rows(axes, (3, 3)),
+                rows(centre, (3,)),
+                rows(half, (3,)),
+                np.array(codes, dtype=np.intp),
+            ),
+            spheres=tuple(spheres),
+        )
+
+
+def _fast_block_hits(
+    kernel: _KernelData,
+    chain: _Chain,
+    arm_parts: _Parts,
+    q: FloatArray,
+    inst: FloatArray,
+    offset: int,
+    hits: _Hits,
+    stage: dict[str, float],
+) -> None:
+    """:func:`_block_hits` through the compiled kernel: the same hits, the broad and narrow phase in one pass.
+
+    The kernel's time counts as "broad"; "narrow" holds only the spheres' NumPy test.
+    """
+    t0 = time.perf_counter()
+    frames = chain.frames(q[:, None, :], inst[:, None, 0], inst[:, None, 1])
+    F = frames.reshape(frames.shape[:4])  # (8, 4, 3, n): one arm
+    centre, lo, hi = _numba.part_boxes(F, arm_parts.frame, arm_parts.centre, arm_parts.half)
+    t1 = time.perf_counter()
+    stage["boxes"] += t1 - t0
+    base = kernel.base
+    pos, part, other = _numba.collision_hits(
+        F, arm_parts.frame, arm_parts.half, (centre, lo, hi), kernel.self_pairs, kernel.groups, kernel.others
+    )
+    # self pairs come back as -1 - j for the arm's own part j
+    other = np.where(other < 0, base - 1 - other, other)
+    hits.add(pos + offset, part + base, other)
+    t2 = time.perf_counter()
+    stage["broad"] += t2 - t1
+    if kernel.spheres:
+        moving = _Boxes(
+            frames=frames,
+            arm=arm_parts.arm,
+            frame=arm_parts.frame,
+            centre=centre,
+            half=arm_parts.half,
+            lo=lo,
+            hi=hi,
+        )
+        mlo, mhi = lo.min(axis=0), hi.max(axis=0)
+        for obj, slo, shi, code in kernel.spheres:
+            _scene_block_hits(moving, mlo, mhi, obj, slo, shi, code, "numpy", base, offset, hits)
+        stage["narrow"] += time.perf_counter() - t2
 
 
 def _block_hits(
@@ -512,18 +683,38 @@ def _block_hits(
                 hit = _narrow(moving.take(i, p_), fixed.take(j + ob), be)
             hits.add(p_[hit] + offset, i[hit] + base, j[hit] + ob)
             narrow += time.perf_counter() - tn
+    n_names = len(model._parts.names)
     for s, (obj, slo, shi) in enumerate(scene_boxes):
-        near = np.flatnonzero(_overlap(mlo, mhi, slo, shi, axis=0))
-        i, r = np.nonzero(_overlap(moving.lo[:, :, near], moving.hi[:, :, near], slo, shi, axis=1))
-        pos = near[r]
-        tn = time.perf_counter()
-        if pos.size:
-            hit = _scene_narrow(obj, moving.take(i, pos), be)
-            code = len(model._parts.names) + s  # index into the other names
-            hits.add(pos[hit] + offset, i[hit] + base, np.full(int(hit.sum()), code, dtype=np.intp))
-        narrow += time.perf_counter() - tn
+        narrow += _scene_block_hits(moving, mlo, mhi, obj, slo, shi, n_names + s, be, base, offset, hits)
     stage["broad"] += time.perf_counter() - t1 - narrow
     stage["narrow"] += narrow
+
+
+def _scene_block_hits(
+    moving: _Boxes,
+    mlo: FloatArray,
+    mhi: FloatArray,
+    obj: SceneObject,
+    slo: FloatArray,
+    shi: FloatArray,
+    code: int,
+    be: Backend,
+    base: int,
+    offset: int,
+    hits: _Hits,
+) -> float:
+    """The arm's boxes at one block against one scene object (``code``: its index into the other names).
+
+    Adds to ``hits`` and returns the seconds spent in the narrow phase.
+    """
+    near = np.flatnonzero(_overlap(mlo, mhi, slo, shi, axis=0))
+    i, r = np.nonzero(_overlap(moving.lo[:, :, near], moving.hi[:, :, near], slo, shi, axis=1))
+    pos = near[r]
+    tn = time.perf_counter()
+    if pos.size:
+        hit = _scene_narrow(obj, moving.take(i, pos), be)
+        hits.add(pos[hit] + offset, i[hit] + base, np.full(int(hit.sum()), code, dtype=np.intp))
+    return time.perf_counter() - tn
 
 
 def _hit_tables(
