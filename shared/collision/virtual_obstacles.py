@@ -54,7 +54,12 @@ Choices
   the NumPy narrow phase reads the boxes' axes straight from the component rows
   of the frames (:func:`~shared.collision.models._narrow_arrays`); both give the
   same decisions as one pass through :func:`~shared.collision.obb.obb_overlap`. The CPU path is the
-  product; there is no GPU path.
+  product; there is no GPU path. The default poses are built on component rows
+  and are rigid by construction, so the kinematics take them without checking
+  them again and run the trocar, the flange transform and the robot IK block by
+  block (``shared.kinematics.chain._arm_rows_from_rigid_poses``): the same joints
+  and status as :func:`~shared.kinematics.chain.arm_joints_from_instrument_pose_batch`,
+  which still takes a given ``orientation``.
 * Backends. ``"numpy"`` is the reference above. ``"fast"`` (the default) runs
   the boxes, the broad phase and the narrow phase of each block as one compiled
   loop (:mod:`shared.collision._numba`) where numba is installed
@@ -98,7 +103,13 @@ from shared.collision.models import (
 )
 from shared.collision.scene import Scene, SceneObject, Sphere, bounding_obb
 from shared.errors import InvalidInput
-from shared.kinematics.chain import ArmStatus, arm_joints_from_instrument_pose_batch
+from shared.kinematics.chain import (
+    ArmBatch,
+    ArmStatus,
+    _arm_rows_from_rigid_poses,
+    _ArmRows,
+    arm_joints_from_instrument_pose_batch,
+)
 from shared.kinematics.transforms import FloatArray, as_rotation
 
 __all__ = [
@@ -287,16 +298,36 @@ class VirtualObstacleMap:
     timings: dict[str, float] = field(default_factory=dict)
 
 
-def _orientations(grid: SimulationGrid, X: FloatArray, port: FloatArray, orientation: ArrayLike | None) -> FloatArray:
-    """Virtual instrument poses ``(M, 4, 4)`` at the subcell centres ``X`` (M, 3) (module docstring)."""
-    M = X.shape[0]
-    T = np.zeros((M, 4, 4))
-    T[:, 3, 3] = 1.0
-    T[:, :3, 3] = X
+def _centre_components(grid: SimulationGrid) -> FloatArray:
+    """:meth:`SimulationGrid.subcell_centres` as component rows ``(3, M)``, M = nx s * ny s in its order.
+
+    The same operations per component, so the same values as ``subcell_centres().reshape(-1, 3).T``.
+    """
+    s = grid.subcells
+    step = grid.cell_size / s
+    a = (np.arange(grid.nx * s) + 0.5) * step
+    b = (np.arange(grid.ny * s) + 0.5) * step
+    out = np.empty((3, a.size, b.size))
+    for c in range(3):
+        np.add(grid.origin[c] + a[:, None] * grid.axis_u[c], b[None, :] * grid.axis_v[c], out=out[c])
+    return out.reshape(3, -1)
+
+
+#: Poses per block when moving the 16 entries from component rows to ``(M, 4, 4)``: a plain transposed
+#: copy of a large batch reads with a large stride and is several times slower than blocks in cache.
+_TRANSPOSE_BLOCK = 1024
+
+
+def _orientations(Xc: FloatArray, port: FloatArray, orientation: ArrayLike | None) -> FloatArray:
+    """Virtual instrument poses ``(M, 4, 4)`` at the subcell centres ``Xc`` (3, M) (module docstring)."""
+    M = Xc.shape[1]
     if orientation is not None:
+        T = np.zeros((M, 4, 4))
+        T[:, 3, 3] = 1.0
+        T[:, :3, 3] = Xc.T
         T[:, :3, :3] = as_rotation(orientation, "orientation").reshape(3, 3)
         return T
-    d = np.ascontiguousarray((X - port).T)  # (3, M): component rows
+    d = Xc - port[:, None]  # (3, M): component rows
     # thesis 3.3.4 fig. 3.13: R_0I = Rz(theta) Ry(-phi), theta = atan2(dy, dx), phi = atan2(dz, dxy),
     # written out on its columns: x = d/|d|, y = (-s_theta, c_theta, 0), z = x cross y
     dxy = np.hypot(d[0], d[1])
@@ -306,15 +337,25 @@ def _orientations(grid: SimulationGrid, X: FloatArray, port: FloatArray, orienta
     st = np.where(flat, d[1] / np.where(flat, dxy, 1.0), 0.0)
     n_safe = np.where(n > 0.0, n, 1.0)  # V on the port: rejected by the trocar kinematics anyway
     cp, sp = np.where(n > 0.0, dxy / n_safe, 1.0), d[2] / n_safe
-    # the 16 entries as rows, then one transposed copy: writing a column of (M, 4, 4) per entry is slower
-    C = np.zeros((16, M))
-    C[0], C[4], C[8] = ct * cp, st * cp, sp
-    C[1], C[5] = -st, ct
-    C[2], C[6], C[10] = -ct * sp, -st * sp, cp
-    C[3], C[7], C[11] = X.T
+    # the 16 entries as rows, then a transposed copy in blocks: writing a column of (M, 4, 4) per entry is slower
+    C = np.empty((16, M))
+    np.multiply(ct, cp, out=C[0])
+    np.multiply(st, cp, out=C[4])
+    C[8] = sp
+    np.negative(st, out=C[1])
+    C[5] = ct
+    np.multiply(ct, sp, out=C[2])
+    np.negative(C[2], out=C[2])
+    np.multiply(st, sp, out=C[6])
+    np.negative(C[6], out=C[6])
+    C[10] = cp
+    C[3], C[7], C[11] = Xc
+    C[9] = C[12] = C[13] = C[14] = 0.0
     C[15] = 1.0
-    out: FloatArray = C.T.copy().reshape(M, 4, 4)
-    return out
+    out = np.empty((M, 16))
+    for s0 in range(0, M, _TRANSPOSE_BLOCK):
+        out[s0 : s0 + _TRANSPOSE_BLOCK] = C[:, s0 : s0 + _TRANSPOSE_BLOCK].T
+    return out.reshape(M, 4, 4)
 
 
 @dataclass
@@ -372,13 +413,17 @@ def virtual_obstacles(
         )
     kin = arm_kinematics(cell, arm)
     s, nx, ny = grid.subcells, grid.nx, grid.ny
-    X = grid.subcell_centres().reshape(-1, 3)
-    T_0_V = _orientations(grid, X, kin.port, orientation)
+    Xc = _centre_components(grid)  # (3, M)
+    T_0_V = _orientations(Xc, kin.port, orientation)
     t1 = time.perf_counter()
     times["poses"] = t1 - t0
 
-    sol = arm_joints_from_instrument_pose_batch(kin, T_0_V)
-    sub = np.zeros(X.shape[0], dtype=np.int8)
+    # the default poses are rigid by construction wherever the subcell centres are finite
+    if orientation is None and np.all(np.isfinite(Xc)):
+        sol: _ArmRows | ArmBatch = _arm_rows_from_rigid_poses(kin, T_0_V)
+    else:
+        sol = arm_joints_from_instrument_pose_batch(kin, T_0_V)
+    sub = np.zeros(Xc.shape[1], dtype=np.int8)
     for status, code in _FROM_ARM.items():
         sub[sol.status == status] = code
     valid = np.flatnonzero(sol.valid)

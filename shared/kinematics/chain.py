@@ -24,9 +24,11 @@ from numpy.typing import ArrayLike, NDArray
 from shared.errors import InvalidPose
 from shared.kinematics.calibration import Eccentricity, eccentricity_correction
 from shared.kinematics.robots import (
+    BatchIK,
     Branch,
     IKStatus,
     RobotModel,
+    _joints_from_rigid_poses_batch,
     joints_from_pose,
     joints_from_pose_batch,
     pose_from_joints,
@@ -36,6 +38,7 @@ from shared.kinematics.trocar import (
     InstrumentGeometry,
     TrocarSolution,
     TrocarStatus,
+    _trocar_from_rigid_poses,
     instrument_pose_from_joints,
     trocar_from_virtual,
     trocar_from_virtual_batch,
@@ -180,7 +183,46 @@ def arm_joints_from_instrument_pose_batch(
     # Rows the trocar rejected hold NaN or an out-of-range flange; the robot IK
     # flags them invalid too, and their status stays the trocar's.
     ik = joints_from_pose_batch(arm.robot, _robot_flange(arm, trocar.T_0_F), branch=branch, q_ref=q_ref)
-    status = np.full(T.shape[0], ArmStatus.OK, dtype=np.int8)
+    return _arm_batch(trocar, ik)
+
+
+@dataclass(frozen=True)
+class _ArmRows:
+    """The joints and status of :class:`ArmBatch` without the trocar solution, batch shape ``(N,)``."""
+
+    q: FloatArray
+    instrument: FloatArray
+    valid: NDArray[np.bool_]
+    status: NDArray[np.int8]
+
+
+#: Poses per block of :func:`_arm_rows_from_rigid_poses`: one block of the trocar kernel.
+_CHAIN_BLOCK = 8192
+
+
+def _arm_rows_from_rigid_poses(arm: ArmKinematics, T_0_V: FloatArray) -> _ArmRows:
+    """:func:`arm_joints_from_instrument_pose_batch` (default jaw and branch, no ``q_ref``) for trusted input.
+
+    T_0_V : (N, 4, 4) float poses the caller built as finite rigid transforms. The same joints and
+    status, without checking the poses, nor the trocar's flange poses (rigid where finite), again.
+    The whole chain runs block by block, so its intermediate poses stay in cache and are never
+    kept for the whole batch.
+    """
+    n = T_0_V.shape[0]
+    q = np.empty((n, 6))
+    instrument = np.empty((n, 4))
+    status = np.empty(n, dtype=np.int8)
+    for s in range(0, n, _CHAIN_BLOCK):
+        sl = slice(s, s + _CHAIN_BLOCK)
+        trocar = _trocar_from_rigid_poses(T_0_V[sl], arm.port, arm.instrument)
+        block = _arm_batch(trocar, _joints_from_rigid_poses_batch(arm.robot, _robot_flange(arm, trocar.T_0_F)))
+        q[sl], instrument[sl], status[sl] = block.q, block.instrument, block.status
+    return _ArmRows(q=q, instrument=instrument, valid=status == ArmStatus.OK, status=status)
+
+
+def _arm_batch(trocar: TrocarSolution, ik: BatchIK) -> ArmBatch:
+    """The per-pose status and joints of the arm from the trocar's and the robot's solutions, batch ``(N,)``."""
+    status = np.full(trocar.status.shape[0], ArmStatus.OK, dtype=np.int8)
     for code, arm_code in _FROM_IK.items():
         status[ik.status == code] = arm_code
     status[ik.status == IKStatus.INVALID] = ArmStatus.INVALID

@@ -667,11 +667,13 @@ def _solve(
     branch: Branch | None,
     q_ref: FloatArray | None,
     check_limits: bool,
+    rigid: bool = False,
 ) -> _Solution:
     """The one IK core behind every public IK function.
 
     T : (n, 4, 4); q_ref : (n, 6) or None. Solves only the requested branch,
-    the default branch, or (q_ref without branch) all eight.
+    the default branch, or (q_ref without branch) all eight. ``rigid``: the caller
+    guarantees that every finite row of ``T`` is a rigid transform (:func:`_solve_rows`).
     """
     n = T.shape[0]
     flat = T.reshape(n, 16)
@@ -688,7 +690,7 @@ def _solve(
     block = max(1, _BLOCK // len(candidates))
     for s in range(0, n, block):
         e = min(s + block, n)
-        blk = _solve_block(model, flat[s:e], candidates, None if q_ref is None else q_ref[s:e], check_limits)
+        blk = _solve_block(model, flat[s:e], candidates, None if q_ref is None else q_ref[s:e], check_limits, rigid)
         q[s:e] = blk[0].T
         inside[s:e] = blk[1].T
         reachable[s:e] = blk[2]
@@ -702,7 +704,12 @@ def _solve(
 
 
 def _solve_block(
-    model: RobotModel, flat: FloatArray, candidates: list[Branch], q_ref: FloatArray | None, check_limits: bool
+    model: RobotModel,
+    flat: FloatArray,
+    candidates: list[Branch],
+    q_ref: FloatArray | None,
+    check_limits: bool,
+    rigid: bool = False,
 ) -> tuple[FloatArray, NDArray[np.bool_], NDArray[np.bool_], NDArray[np.int8], NDArray[np.bool_]]:
     """One block of :func:`_solve`: flat (m, 16) poses, q_ref (m, 6) or None.
 
@@ -714,11 +721,11 @@ def _solve_block(
     nb = len(candidates)
     signs = np.array(candidates, dtype=np.float64)  # (nb, 3)
     if nb == 1:
-        q, inside, reach, input_ok = _solve_rows(model, flat, signs[0], q_ref)
+        q, inside, reach, input_ok = _solve_rows(model, flat, signs[0], q_ref, rigid)
         return q, inside, reach, np.full(m, ALL_BRANCHES.index(candidates[0]), dtype=np.int8), input_ok
     assert q_ref is not None
     rows = np.repeat(signs, m, axis=0)  # branch-major: all poses for candidate 0, then 1, ...
-    q, inside, reach, input_ok = _solve_rows(model, np.tile(flat, (nb, 1)), rows, np.tile(q_ref, (nb, 1)))
+    q, inside, reach, input_ok = _solve_rows(model, np.tile(flat, (nb, 1)), rows, np.tile(q_ref, (nb, 1)), rigid)
     q = q.reshape(6, nb, m)
     inside = inside.reshape(6, nb, m)
     reach = reach.reshape(nb, m)
@@ -734,10 +741,12 @@ def _solve_block(
 
 
 def _solve_rows(
-    model: RobotModel, flat: FloatArray, signs: FloatArray, q_ref: FloatArray | None
+    model: RobotModel, flat: FloatArray, signs: FloatArray, q_ref: FloatArray | None, rigid: bool = False
 ) -> tuple[FloatArray, NDArray[np.bool_], NDArray[np.bool_], NDArray[np.bool_]]:
     """Validate, solve and wrap: flat (m, 16) poses, signs (3,) or (m, 3) branch, q_ref (m, 6) or None.
 
+    ``rigid``: the caller guarantees that every finite row is a rigid transform (it built them),
+    so only finiteness is checked; the result is the same as with the full check.
     Returns q (6, m), inside (6, m), reachable (m,), input_ok (m,).
     """
     # (16, m): each entry contiguous over the poses, which the elementwise kernel wants. Always a
@@ -746,7 +755,7 @@ def _solve_rows(
     finite = np.isfinite(C).all(axis=0)
     if not finite.all():
         C[:, ~finite] = _EYE16
-    input_ok = _rows_valid(C) & finite
+    input_ok: NDArray[np.bool_] = np.asarray(finite) if rigid else _rows_valid(C) & finite
     if not input_ok.all():
         # placeholders keep invalid rows from raising floating-point warnings or touching others
         C[:, ~input_ok] = _EYE16
@@ -819,7 +828,21 @@ def joints_from_pose_batch(
     n = int(np.prod(lead, dtype=np.int64))
     T = T.reshape(n, 4, 4)
     br = None if branch is None else _check_branch(branch)
-    sol = _solve(model, T, br, _batch_q_ref(q_ref, lead, n), True)
+    return _batch_ik(model, T, br, _batch_q_ref(q_ref, lead, n), False)
+
+
+def _joints_from_rigid_poses_batch(model: RobotModel, T_R_F: FloatArray) -> BatchIK:
+    """:func:`joints_from_pose_batch` (default branch, no ``q_ref``) for trusted ``(n, 4, 4)`` float poses.
+
+    Every finite row of ``T_R_F`` must be a rigid transform (the caller built it: the trocar
+    kinematics' flange poses, NaN where it failed); only finiteness is checked, with the same result.
+    """
+    return _batch_ik(model, T_R_F, None, None, True)
+
+
+def _batch_ik(model: RobotModel, T: FloatArray, br: Branch | None, q_ref: FloatArray | None, rigid: bool) -> BatchIK:
+    n = T.shape[0]
+    sol = _solve(model, T, br, q_ref, True, rigid)
     status = np.full(n, IKStatus.OK, dtype=np.int8)
     status[~sol.within] = IKStatus.JOINT_LIMIT
     status[~sol.reachable] = IKStatus.UNREACHABLE

@@ -501,16 +501,22 @@ def _dot3(a: _Vec, b: _Vec) -> FloatArray:
     return out
 
 
-def _matrix_from_columns(x: _Vec, y: _Vec, z: _Vec, p: _Vec, shape: tuple[int, ...]) -> FloatArray:
-    """Transforms ``(*shape, 4, 4)`` from the columns of the rotation and the translation, component-wise."""
+def _matrix_from_columns(
+    x: _Vec, y: _Vec, z: _Vec, p: _Vec, shape: tuple[int, ...], out: FloatArray | None = None
+) -> FloatArray:
+    """Transforms ``(*shape, 4, 4)`` from the columns of the rotation and the translation, component-wise.
+
+    out : C-contiguous ``(*shape, 4, 4)`` array to write them to (a new one when None); returned
+    """
     C = np.zeros((16, *shape))
     for c, col in enumerate((x, y, z, p)):
         for r in range(3):
             C[4 * r + c] = col[r]
     C[15] = 1.0
     # entries lead in C; one transposed copy (contiguous reads) puts them last
-    out: FloatArray = np.moveaxis(C, 0, -1).copy().reshape(*shape, 4, 4)
-    return out
+    dest = np.empty((*shape, 4, 4)) if out is None else out
+    np.copyto(dest.reshape(-1, 16), C.reshape(16, -1).T)
+    return dest
 
 
 def _solve(
@@ -520,8 +526,11 @@ def _solve(
     roll_hint: FloatArray | None,
     invalid: NDArray[np.bool_],
     g: InstrumentGeometry,
+    out: tuple[FloatArray, FloatArray] | None = None,
 ) -> TrocarSolution:
     """The trocar kernel on broadcast inputs of batch shape ``(...)``; never raises.
+
+    ``out``: C-contiguous ``(..., 4, 4)`` arrays that receive ``T_0_F`` and ``T_0_I`` (new ones when None).
 
     Written on the components of the frames (``(...)`` arrays per coordinate) with
     the cosines and sines of the Euler angles of thesis 3.3.4 taken from the vectors
@@ -626,8 +635,8 @@ def _solve(
     z_Fr = (caf * sbf, saf * sbf, cbf)
     # thesis 3.3.4: 0_F T, translation L - l z_F (slip: L_x in every row)
     F = (L[0] - l * z_F[0], L[1] - l * z_F[1], L[2] - l * z_F[2])
-    T_0_F = _matrix_from_columns(x_F, y_F, z_Fr, F, shape)
-    T_0_I = _matrix_from_columns(x_I, y_I, z_I, V, shape)
+    T_0_F = _matrix_from_columns(x_F, y_F, z_Fr, F, shape, None if out is None else out[0])
+    T_0_I = _matrix_from_columns(x_I, y_I, z_I, V, shape, None if out is None else out[1])
 
     def outside(value: FloatArray, joint: str) -> NDArray[np.bool_]:
         lo, hi = g.limits(joint)
@@ -649,10 +658,16 @@ def _solve(
         out: FloatArray = np.where(mask, np.nan, a)
         return out
 
+    if out is not None and any_bad:
+        # in place: the caller's arrays are the result
+        T_0_F[bad] = np.nan
+        T_0_I[bad] = np.nan
+    elif out is None:
+        T_0_F, T_0_I = blank(T_0_F), blank(T_0_I)
     jaw_b = np.broadcast_to(jaw, shape)
     return TrocarSolution(
-        T_0_F=blank(T_0_F),
-        T_0_I=blank(T_0_I),
+        T_0_F=T_0_F,
+        T_0_I=T_0_I,
         alpha_v=blank(alpha_v),
         beta_v=blank(beta_v),
         gamma_v=blank(gamma_v),
@@ -668,6 +683,71 @@ def _solve(
         jaw=blank(np.array(jaw_b, dtype=np.float64)),
         fingers=blank(np.stack([yaw + 0.5 * jaw_b, yaw - 0.5 * jaw_b], axis=-1)),
     )
+
+
+#: Fields of :class:`TrocarSolution` that :func:`_solve` writes into the caller's arrays.
+_IN_PLACE = ("T_0_F", "T_0_I")
+_FIELDS = tuple(f.name for f in dataclasses.fields(TrocarSolution))
+
+
+def _solve_blocks(
+    T: FloatArray,
+    P: FloatArray,
+    j: FloatArray,
+    h: FloatArray | None,
+    geometry: InstrumentGeometry,
+    rigid: bool = False,
+) -> TrocarSolution:
+    """:func:`_solve` on flat inputs (T (n, 4, 4), P (n, 3), j (n,), h (n,) or None), in blocks.
+
+    Blocks keep their temporaries in cache (about twice as fast as one pass over a large batch);
+    their results go straight into arrays allocated once for the whole batch. ``rigid``: the caller
+    guarantees that every row of ``T`` is a finite rigid transform, which is then not checked again.
+    """
+    n = T.shape[0]
+    sol: TrocarSolution | None = None
+    # the two transforms are written in place by the kernel, the rest copied from each block
+    mats = (np.empty((n, 4, 4)), np.empty((n, 4, 4))) if n > _SOLVE_BLOCK else None
+    for s in range(0, max(n, 1), _SOLVE_BLOCK):
+        sl = slice(s, s + _SOLVE_BLOCK)
+        Tb, Pb, jb = T[sl], P[sl], j[sl]
+        invalid = ~np.all(np.isfinite(Pb), axis=-1) | ~np.isfinite(jb)
+        if not rigid:
+            invalid |= ~_rigid_rows(Tb)
+        hb = None
+        if h is not None:
+            invalid = invalid | ~np.isfinite(h[sl])
+            hb = np.where(invalid, 0.0, h[sl])
+        jb = np.where(invalid, geometry.jaw_limits[0], jb)
+        if mats is None:
+            return _solve(Tb, Pb, jb, hb, invalid, geometry)
+        part = _solve(Tb, Pb, jb, hb, invalid, geometry, (mats[0][sl], mats[1][sl]))
+        if sol is None:
+            sol = TrocarSolution(
+                **{
+                    f.name: np.empty((n, *getattr(part, f.name).shape[1:]), dtype=getattr(part, f.name).dtype)
+                    for f in dataclasses.fields(part)
+                    if f.name not in _IN_PLACE
+                },
+                T_0_F=mats[0],
+                T_0_I=mats[1],
+            )
+        for name in _FIELDS:
+            if name not in _IN_PLACE:
+                getattr(sol, name)[sl] = getattr(part, name)
+    assert sol is not None
+    return sol
+
+
+def _trocar_from_rigid_poses(T_0_V: FloatArray, port: FloatArray, geometry: InstrumentGeometry) -> TrocarSolution:
+    """:func:`trocar_from_virtual_batch` with the default jaw and no roll hint, for trusted input.
+
+    T_0_V : (n, 4, 4) float poses that the caller built as finite rigid transforms (not checked again)
+    port  : (3,) finite trocar point P
+    """
+    n = T_0_V.shape[0]
+    j = np.broadcast_to(np.float64(geometry.jaw_limits[0]), (n,))
+    return _solve_blocks(T_0_V, np.broadcast_to(port, (n, 3)), j, None, geometry, rigid=True)
 
 
 def trocar_from_virtual_batch(
@@ -712,24 +792,7 @@ def trocar_from_virtual_batch(
     j = np.broadcast_to(j, batch).reshape(n)
     if h is not None:
         h = np.broadcast_to(h, batch).reshape(n)
-    # blocks whose temporaries stay in cache: about twice as fast as one pass over a large batch
-    parts = []
-    for s in range(0, max(n, 1), _SOLVE_BLOCK):
-        sl = slice(s, s + _SOLVE_BLOCK)
-        Tb, Pb, jb = T[sl], P[sl], j[sl]
-        invalid = ~_rigid_rows(Tb) | ~np.all(np.isfinite(Pb), axis=-1) | ~np.isfinite(jb)
-        hb = None
-        if h is not None:
-            invalid = invalid | ~np.isfinite(h[sl])
-            hb = np.where(invalid, 0.0, h[sl])
-        jb = np.where(invalid, geometry.jaw_limits[0], jb)
-        parts.append(_solve(Tb, Pb, jb, hb, invalid, geometry))
-    if len(parts) == 1:
-        sol = parts[0]
-    else:
-        sol = TrocarSolution(
-            **{f.name: np.concatenate([getattr(b, f.name) for b in parts]) for f in dataclasses.fields(TrocarSolution)}
-        )
+    sol = _solve_blocks(T, P, j, h, geometry)
     return TrocarSolution(
         **{
             f.name: getattr(sol, f.name).reshape(*batch, *getattr(sol, f.name).shape[1:])

@@ -246,3 +246,35 @@ def test_position_blocks_do_not_change_the_map(
     assert np.array_equal(whole.subcell_reason, blocks.subcell_reason)
     assert np.array_equal(whole.mask, blocks.mask)
     assert whole.hit == blocks.hit and whole.pairs == blocks.pairs
+
+
+def test_default_poses_stand_on_the_subcell_centres_along_the_shaft(aramis: CellConfig) -> None:
+    import shared.collision.virtual_obstacles as vo
+
+    k = arm_kinematics(aramis, "arm1")
+    grid = _grid_in_front(aramis, 6, 0.05, 0.07, s=3)
+    X = grid.subcell_centres().reshape(-1, 3)
+    T = vo._orientations(vo._centre_components(grid), k.port, None)
+    np.testing.assert_array_equal(T[:, :3, 3], X)
+    np.testing.assert_array_equal(T[:, 3], np.tile([0.0, 0.0, 0.0, 1.0], (X.shape[0], 1)))
+    d = X - k.port
+    R = matrix_from_euler_zyx(np.arctan2(d[:, 1], d[:, 0]), -np.arctan2(d[:, 2], np.hypot(d[:, 0], d[:, 1])), 0.0)
+    np.testing.assert_allclose(T[:, :3, :3], R, atol=1e-14)
+
+
+def test_the_trusted_kinematics_do_not_change_the_map(
+    aramis: CellConfig, model: CellCollisionModel, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    import shared.collision.virtual_obstacles as vo
+    from shared.kinematics.chain import arm_joints_from_instrument_pose_batch
+
+    port, x, u, _ = _frame_at_port(aramis, "arm1")
+    # from above the port to beyond the shaft: every kinematic reason, subcells within a wrist length of the port
+    grid = SimulationGrid(port - 0.06 * x - 0.05 * u, x, u, 0.02, 30, 6, 5)
+    intruder = _straight(aramis, "arm2", port + 0.1 * x)
+    fast = virtual_obstacles(aramis, "arm1", grid, {"arm2": intruder}, model=model)
+    monkeypatch.setattr(vo, "_arm_rows_from_rigid_poses", arm_joints_from_instrument_pose_batch)
+    ref = virtual_obstacles(aramis, "arm1", grid, {"arm2": intruder}, model=model)
+    assert len(set(ref.subcell_reason.ravel().tolist())) >= 4
+    assert np.array_equal(fast.subcell_reason, ref.subcell_reason) and np.array_equal(fast.mask, ref.mask)
+    assert fast.hit == ref.hit and fast.pairs == ref.pairs

@@ -11,6 +11,7 @@ from shared.kinematics.calibration import Eccentricity
 from shared.kinematics.chain import (
     ArmKinematics,
     ArmStatus,
+    _arm_rows_from_rigid_poses,
     arm_joints_from_instrument_pose,
     arm_joints_from_instrument_pose_batch,
     flange_pose_from_arm_joints,
@@ -111,6 +112,22 @@ def test_eccentric_batch_flags_bad_rows_instead_of_raising(arm1: ArmKinematics) 
     assert batch.status[4] == ArmStatus.TOO_CLOSE_TO_PORT
     for i in np.flatnonzero(batch.valid):
         np.testing.assert_allclose(arm_joints_from_instrument_pose(k, T_0_V[i]).q, batch.q[i], atol=1e-12)
+
+
+@pytest.mark.parametrize("eccentric", [False, True])
+def test_the_trusted_batch_gives_the_same_result_bit_for_bit(arm1: ArmKinematics, eccentric: bool) -> None:
+    # more poses than one block of the trocar kernel, with rows every stage rejects
+    ecc = Eccentricity(dx=0.002, dy=-0.0015, length=arm1.instrument.shaft_length) if eccentric else None
+    k = ArmKinematics(robot=arm1.robot, T_0_R=arm1.T_0_R, instrument=arm1.instrument, port=arm1.port, eccentricity=ecc)
+    T_0_V = sample_instrument_poses(k, 9000, np.random.default_rng(21))
+    T_0_V[4, :3, 3] = k.port  # at the port: too close
+    T_0_V[8200, :3, 3] += np.array([0.0, -5.0, 0.0])  # beyond the shaft
+    ref = arm_joints_from_instrument_pose_batch(k, T_0_V)
+    fast = _arm_rows_from_rigid_poses(k, T_0_V)
+    assert ref.status[4] == ArmStatus.TOO_CLOSE_TO_PORT and ref.status[8200] == ArmStatus.INSERTION
+    assert len(set(ref.status.tolist())) >= 3
+    for name in ("q", "instrument", "valid", "status"):
+        np.testing.assert_array_equal(getattr(fast, name), getattr(ref, name), err_msg=name)
 
 
 def test_batch_rejects_a_wrong_shape(arm1: ArmKinematics) -> None:
