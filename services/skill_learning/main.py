@@ -53,6 +53,9 @@ def create_app(settings: SkillLearningSettings | None = None) -> FastAPI:
                 await recorder.setup()
                 app.state.recorder = recorder
                 await handlers.subscribe(bus, recorder)
+                # The service counts as started only once the server routes its requests
+                # (nats-py's flush may return before the subscriptions reach it; see shared.bus).
+                await bus.barrier()
                 tasks = [
                     asyncio.create_task(recorder.run(), name="recorder"),
                     asyncio.create_task(publish_heartbeats(bus, SERVICE), name="heartbeats"),

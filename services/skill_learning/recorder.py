@@ -20,6 +20,10 @@ How nothing is lost and nothing is stored twice:
   that also advances ``recorder_cursors.seq``, the last stream sequence it
   has handled. Only after the commit does it acknowledge (AckAll) the last
   message, so JetStream's ack floor never runs ahead of the database.
+  One commit is in flight at a time, as a task, while the loop takes and
+  parses the next messages into fresh buffers; it writes and acknowledges
+  only the snapshot it took, and when it fails the rows taken since are
+  dropped too (the consumer restarts from the cursor).
 * On start, and after a failed commit, the recorder recreates its durable
   consumer to deliver from ``cursor + 1``. A crash between commit and ack
   therefore redelivers nothing already stored, and a crash before the commit
@@ -96,6 +100,16 @@ class _StreamState:
 
 
 @dataclass
+class _Snapshot:
+    """What one commit writes: the rows up to stream sequence ``seen`` and the message to AckAll after it."""
+
+    seen: int
+    last: Msg | None
+    finished: list[_OpenDataset]
+    parts: list[tuple[_StreamState, StreamBuffer]]
+
+
+@dataclass
 class RecorderStats:
     received: int = 0
     duplicates: int = 0
@@ -150,10 +164,10 @@ class Recorder:
         self._inbox = ""
         self._arrived: list[Msg] = []
         self._arrival = asyncio.Event()
-        self._request_open = False
-        self._request_delivered = 0
+        self._owed = 0  # messages the open pull requests may still deliver
         self._subjects: dict[str, tuple[str, StreamKind] | None] = {}
         self._raw: dict[tuple[int, str], tuple[StreamKind, list[bytes], list[int]]] = {}
+        self._writing: asyncio.Task[None] | None = None  # the commit in flight
 
     # --- set-up -----------------------------------------------------------------------------------------------------
 
@@ -242,7 +256,7 @@ class Recorder:
         self._seen = self._cursor
         self._last_msg = None
         self._arrived = []
-        self._request_open = False
+        self._owed = 0
 
     async def _unsubscribe(self) -> None:
         if self._sub is not None:
@@ -252,20 +266,19 @@ class Recorder:
 
     async def _on_delivery(self, msg: Msg) -> None:
         if not msg.data and msg.headers and msg.headers.get("Status"):
-            # 404 no messages, 408 request expired, 409 consumer changed: this pull request is over
-            self._request_open = False
+            # 404 no messages, 408 request expired, 409 consumer changed: this pull request is over, and the
+            # server says how many of its messages it will not send; without that count, assume none is owed
+            left = msg.headers.get("Nats-Pending-Messages", "")
+            self._owed = max(0, self._owed - int(left)) if left.isdigit() else 0
             self._arrival.set()
             return
         self._arrived.append(msg)
-        self._request_delivered += 1
-        if self._request_delivered >= self.fetch_batch:
-            self._request_open = False
+        self._owed -= 1
         self._arrival.set()
 
     async def _request_more(self) -> None:
         body = json.dumps({"batch": self.fetch_batch, "expires": int(_PULL_EXPIRES * 1e9)}).encode()
-        self._request_open = True
-        self._request_delivered = 0
+        self._owed += self.fetch_batch
         await self.bus.nc.publish(f"$JS.API.CONSUMER.MSG.NEXT.{self.stream}.{self.consumer}", body, reply=self._inbox)
 
     # --- the loop ---------------------------------------------------------------------------------------------------
@@ -282,49 +295,74 @@ class Recorder:
             raise
 
     async def _step(self) -> None:
-        if not self._request_open:
+        await self._collect_commit()
+        if self._owed < self.fetch_batch:
+            # a second request waits behind the one being served, so the server never idles between batches;
+            # one consumer serves its requests in turn, so messages still arrive in stream order
             await self._request_more()
         if not self._arrived:
             now = time.monotonic()
             timeout = _IDLE_FETCH
-            if self._first_pending is not None:
+            if self._first_pending is not None and self._writing is None:
                 timeout = min(timeout, max(0.001, self._first_pending + self.commit_interval - now))
             self._arrival.clear()
             with contextlib.suppress(TimeoutError):
                 await asyncio.wait_for(self._arrival.wait(), timeout=timeout)
         async with self._lock:
             msgs, self._arrived = self._arrived, []
-            for msg in msgs:
-                self._take(msg)
+            self._take_all(msgs)
             self._parse()
-            if self._due():
-                await self._commit()
+            if self._writing is not None and self._pending >= self.commit_max:
+                # the store is slower than the stream: wait for it rather than buffer without bound
+                await self._collect_commit(wait=True)
+            if self._writing is None and self._due():
+                # written while the next messages are taken and parsed (zlib and sqlite run outside the GIL)
+                self._writing = asyncio.create_task(self._write(self._snapshot()))
 
-    def _take(self, msg: Msg) -> None:
-        seq = _stream_sequence(msg.reply)
-        if seq <= self._seen:
-            self.stats.duplicates += 1
+    async def _collect_commit(self, *, wait: bool = False) -> None:
+        """Finish the commit in flight, if it is done (or ``wait``); its unexpected errors surface here."""
+        task = self._writing
+        if task is None or not (wait or task.done()):
             return
-        self._seen = seq
-        self._last_msg = msg
-        self._pending += 1
-        self.stats.received += 1
-        if self._first_pending is None:
-            self._first_pending = time.monotonic()
-        for ds in self._open.values():
-            if ds.seq_start < seq and (ds.seq_end is None or seq <= ds.seq_end):
-                break
-        else:
-            return
-        subject = msg.subject
         try:
-            found = self._subjects[subject]
-        except KeyError:
-            found = self._subjects[subject] = stream_of_subject(subject)
-        if found is None:
-            return
-        key, kind = found
-        self._add(ds.id, key, kind, msg.data, seq)
+            await asyncio.shield(task)
+        finally:
+            if task.done():
+                self._writing = None
+        task.result()
+
+    def _take_all(self, msgs: list[Msg]) -> None:
+        seen = self._seen
+        stats = self.stats
+        ds: _OpenDataset | None = None
+        for msg in msgs:
+            seq = _stream_sequence(msg.reply)
+            if seq <= seen:
+                stats.duplicates += 1
+                continue
+            seen = seq
+            self._last_msg = msg
+            self._pending += 1
+            stats.received += 1
+            if ds is None or not (ds.seq_start < seq and (ds.seq_end is None or seq <= ds.seq_end)):
+                for ds in self._open.values():
+                    if ds.seq_start < seq and (ds.seq_end is None or seq <= ds.seq_end):
+                        break
+                else:
+                    ds = None
+                    continue
+            subject = msg.subject
+            try:
+                found = self._subjects[subject]
+            except KeyError:
+                found = self._subjects[subject] = stream_of_subject(subject)
+            if found is None:
+                continue
+            key, kind = found
+            self._add(ds.id, key, kind, msg.data, seq)
+        if self._first_pending is None and seen > self._seen:
+            self._first_pending = time.monotonic()
+        self._seen = seen
 
     def _add(self, dataset_id: int, key: str, kind: StreamKind, data: bytes, seq: int) -> None:
         raw = self._raw.get((dataset_id, key))
@@ -354,53 +392,79 @@ class Recorder:
 
     async def _commit(self) -> None:
         """Write the buffered rows and the cursor in one transaction, then acknowledge (caller holds the lock)."""
+        await self._collect_commit(wait=True)
+        await self._write(self._snapshot())
+
+    def _snapshot(self) -> _Snapshot:
+        """Take what is buffered up to ``_seen`` out of the buffers, which go on filling from the next message."""
         seen = self._seen
         finished = [ds for ds in self._open.values() if ds.seq_end is not None and seen >= ds.seq_end]
-        if seen == self._cursor and not finished and not any(s.buffer.count for s in self._streams.values()):
-            self._first_pending = None
+        parts: list[tuple[_StreamState, StreamBuffer]] = []
+        for state in self._streams.values():
+            buf = state.buffer
+            if buf.count:
+                parts.append((state, buf))
+                state.buffer = StreamBuffer(state.key, columns=buf.columns)
+        last, self._last_msg = self._last_msg, None
+        self._pending = 0
+        self._first_pending = None
+        return _Snapshot(seen, last, finished, parts)
+
+    async def _write(self, snap: _Snapshot) -> None:
+        """Commit a snapshot with the cursor at its last sequence, then AckAll its last message.
+
+        On failure everything not committed is dropped, the rows taken since the snapshot too, and the consumer
+        restarts from the cursor, so the store neither misses nor doubles a message.
+        """
+        seen, finished = snap.seen, snap.finished
+        if seen == self._cursor and not finished and not snap.parts:
             return
+        # on the loop: in a worker thread each numpy and zlib call would wait for the GIL behind the parsing
+        encoded = _encode([buf for _, buf in snap.parts])
         updates: list[tuple[_StreamState, int, int, float, float, float]] = []
         try:
+            # a handful of statements per commit, whatever the number of streams: each round trip to the
+            # driver's thread costs a GIL hand-over while the loop is busy parsing
             async with self.sessions() as session, session.begin():
+                created = {
+                    id(state): Stream(
+                        dataset_id=state.dataset_id, key=state.key, columns=list(buf.columns or ()), count=0
+                    )
+                    for state, buf in snap.parts
+                    if state.id is None
+                }
+                if created:
+                    session.add_all(created.values())
+                    await session.flush()
                 blocks: list[dict[str, Any]] = []
-                for state in self._streams.values():
-                    buf = state.buffer
-                    if not buf.count:
-                        continue
-                    stream_id = state.id
-                    if stream_id is None:
-                        row = Stream(
-                            dataset_id=state.dataset_id, key=state.key, columns=list(buf.columns or ()), count=0
-                        )
-                        session.add(row)
-                        await session.flush()
-                        stream_id = row.id
-                    t, values = buf.arrays()
-                    t0, t1 = float(t.min()), float(t.max())
+                for (state, buf), (n, t0, t1, data) in zip(snap.parts, encoded, strict=True):
+                    stream_id = state.id if state.id is not None else created[id(state)].id
                     blocks.append(
                         {
                             "stream_id": stream_id,
                             "t0": t0,
                             "t1": t1,
-                            "count": int(t.shape[0]),
+                            "count": n,
                             "seq_first": buf.seq_first,
                             "seq_last": buf.seq_last,
-                            "data": encode_block(t, values),
+                            "data": data,
                         }
                     )
-                    updates.append((state, stream_id, int(t.shape[0]), t0, t1, t1 - t0))
+                    updates.append((state, stream_id, n, t0, t1, t1 - t0))
                 if blocks:
                     await session.execute(insert(SampleBlock), blocks)
-                for state, stream_id, n, t0, t1, span in updates:
                     await session.execute(
-                        update(Stream)
-                        .where(Stream.id == stream_id)
-                        .values(
-                            count=state.count + n,
-                            t_first=t0 if state.t_first is None else min(state.t_first, t0),
-                            t_last=t1 if state.t_last is None else max(state.t_last, t1),
-                            max_block_span=max(state.max_block_span, span),
-                        )
+                        update(Stream),
+                        [
+                            {
+                                "id": stream_id,
+                                "count": state.count + n,
+                                "t_first": t0 if state.t_first is None else min(state.t_first, t0),
+                                "t_last": t1 if state.t_last is None else max(state.t_last, t1),
+                                "max_block_span": max(state.max_block_span, span),
+                            }
+                            for state, stream_id, n, t0, t1, span in updates
+                        ],
                     )
                 await session.execute(
                     update(RecorderCursor)
@@ -422,16 +486,12 @@ class Recorder:
             state.t_first = t0 if state.t_first is None else min(state.t_first, t0)
             state.t_last = t1 if state.t_last is None else max(state.t_last, t1)
             state.max_block_span = max(state.max_block_span, span)
-            state.buffer.clear()
             self.stats.samples += n
         self.stats.commits += 1
         self._cursor = seen
-        self._pending = 0
-        self._first_pending = None
-        last, self._last_msg = self._last_msg, None
-        if last is not None:
+        if snap.last is not None:
             with contextlib.suppress(nats.errors.Error):
-                await last.ack()
+                await snap.last.ack()
         for ds in finished:
             ds.done.set()
             del self._open[ds.id]
@@ -443,6 +503,7 @@ class Recorder:
             state.buffer.clear()
             if state.id is None:
                 del self._streams[key]
+        self._raw.clear()
         self._pending = 0
         self._first_pending = None
 
@@ -544,6 +605,15 @@ class Recorder:
 
     async def close(self) -> None:
         await self._unsubscribe()
+
+
+def _encode(buffers: list[StreamBuffer]) -> list[tuple[int, float, float, bytes]]:
+    """``(count, t0, t1, block)`` per buffer."""
+    out = []
+    for buf in buffers:
+        t, values = buf.arrays()
+        out.append((int(t.shape[0]), float(t.min()), float(t.max()), encode_block(t, values)))
+    return out
 
 
 def _stream_sequence(reply: str) -> int:

@@ -29,10 +29,14 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from functools import cached_property
+from functools import cache, cached_property
+from typing import Any
 
 import numpy as np
-from pydantic import BaseModel, TypeAdapter, ValidationError
+import numpy.typing as npt
+from pydantic import BaseModel, ValidationError
+from pydantic_core import SchemaValidator
+from pydantic_core import core_schema as cs
 
 from shared.errors import InvalidInput
 from shared.schemas.geometry import Pose
@@ -73,15 +77,19 @@ _POSE = _pose_columns("")
 _FORCE = ("fx", "fy", "fz")
 
 
-def _arm_js(m: BaseModel) -> Rows:
-    assert isinstance(m, ArmJointSample)
-    n, k = len(m.measured), len(m.instrument)
-    cols = (
+@cache
+def _arm_js_columns(n: int, k: int) -> tuple[str, ...]:
+    return (
         *(f"setpoint_{i}" for i in range(n)),
         *(f"measured_{i}" for i in range(n)),
         *(f"instrument_{i}" for i in range(k)),
         "jaw",
     )
+
+
+def _arm_js(m: BaseModel) -> Rows:
+    assert isinstance(m, ArmJointSample)
+    cols = _arm_js_columns(len(m.measured), len(m.instrument))
     return [m.stamp], [*m.setpoint, *m.measured, *m.instrument, m.jaw], cols
 
 
@@ -124,6 +132,126 @@ def _switch(m: BaseModel) -> Rows:
     return [m.stamp], [float(m.pressed)], ("pressed",)
 
 
+# A batch of rows from the fast path: t shape (N,), values shape (N, C), column names
+Batch = tuple[FloatArray, FloatArray, tuple[str, ...]]
+
+# Wire shapes for the fast path: the payload exactly as the publishers write it (``model_dump_json``: every field
+# present, floats as JSON numbers, booleans as JSON booleans), validated in pydantic-core without Python
+# validators. Strict types make this a subset of what the models accept; the checks the models do in Python
+# (unit quaternions, equal lengths) are done on the whole batch in NumPy. Anything else goes the model's way.
+_F = cs.float_schema(strict=True, allow_inf_nan=False)
+_STAMP = cs.float_schema(strict=True, allow_inf_nan=False, ge=0.0)
+_NAME = cs.str_schema(strict=True, min_length=1)
+_BOOL = cs.bool_schema(strict=True)
+
+
+def _vector(min_length: int, max_length: int | None = None) -> cs.ListSchema:
+    return cs.list_schema(_F, min_length=min_length, max_length=max_length, strict=True)
+
+
+def _object(**fields: cs.CoreSchema) -> cs.TypedDictSchema:
+    return cs.typed_dict_schema(
+        {name: cs.typed_dict_field(schema, required=True) for name, schema in fields.items()},
+        extra_behavior="forbid",
+        strict=True,
+    )
+
+
+_WIRE_POSE = _object(frame=_NAME, child=cs.str_schema(strict=True), position=_vector(3, 3), orientation=_vector(4, 4))
+_WIRE: dict[tuple[str, str], cs.TypedDictSchema] = {
+    ("arm", "measured_js"): _object(
+        arm=_NAME, stamp=_STAMP, setpoint=_vector(1), measured=_vector(1), instrument=_vector(0), jaw=_F
+    ),
+    ("arm", "measured_cp"): _object(arm=_NAME, stamp=_STAMP, tip=_WIRE_POSE, flange=_WIRE_POSE),
+    ("arm", "measured_cf"): _object(
+        arm=_NAME,
+        stamps=cs.list_schema(_STAMP, min_length=1, strict=True),
+        force=cs.list_schema(_vector(3, 3), min_length=1, strict=True),
+    ),
+    ("arm", "gripper"): _object(arm=_NAME, stamp=_STAMP, closed=_BOOL),
+    ("master", "pose"): _object(master=_NAME, stamp=_STAMP, pose=_WIRE_POSE, button=_BOOL),
+    ("master", "force"): _object(master=_NAME, stamp=_STAMP, force=_vector(3, 3)),
+    ("switch", "state"): _object(switch=_NAME, stamp=_STAMP, pressed=_BOOL),
+}
+
+
+def _unit(q: FloatArray) -> npt.NDArray[np.bool_]:
+    """Per row of ``q`` (shape (N, 4)): the check of :class:`Pose`, with its rounding (left-to-right sum, sqrt)."""
+    s = q[:, 0] * q[:, 0]
+    s = s + q[:, 1] * q[:, 1]
+    s = s + q[:, 2] * q[:, 2]
+    s = s + q[:, 3] * q[:, 3]
+    ok: npt.NDArray[np.bool_] = np.abs(np.sqrt(s) - 1.0) <= 1e-6
+    return ok
+
+
+def _table(rows: list[tuple[Any, ...]], columns: tuple[str, ...]) -> Batch:
+    a = np.array(rows, dtype=np.float64)
+    return a[:, 0], a[:, 1:], columns
+
+
+def _fast_arm_js(objs: list[Any]) -> Batch | None:
+    n = {len(o["setpoint"]) for o in objs}
+    k = {len(o["instrument"]) for o in objs}
+    if len(n) != 1 or len(k) != 1 or {len(o["measured"]) for o in objs} != n:
+        return None  # joint counts differ within the batch: message by message, as the model does it
+    rows = [(o["stamp"], *o["setpoint"], *o["measured"], *o["instrument"], o["jaw"]) for o in objs]
+    return _table(rows, _arm_js_columns(n.pop(), k.pop()))
+
+
+def _fast_arm_cp(objs: list[Any]) -> Batch | None:
+    rows = [
+        (
+            o["stamp"],
+            *o["tip"]["position"],
+            *o["tip"]["orientation"],
+            *o["flange"]["position"],
+            *o["flange"]["orientation"],
+        )
+        for o in objs
+    ]
+    batch = _table(rows, _TIP + _FLANGE)
+    values = batch[1]
+    return batch if bool(np.all(_unit(values[:, 3:7]) & _unit(values[:, 10:14]))) else None
+
+
+def _fast_arm_cf(objs: list[Any]) -> Batch | None:
+    if any(len(o["stamps"]) != len(o["force"]) for o in objs):
+        return None
+    t = np.array([s for o in objs for s in o["stamps"]], dtype=np.float64)
+    values = np.array([f for o in objs for f in o["force"]], dtype=np.float64).reshape(t.shape[0], 3)
+    return t, values, _FORCE
+
+
+def _fast_arm_gripper(objs: list[Any]) -> Batch | None:
+    return _table([(o["stamp"], o["closed"]) for o in objs], ("closed",))
+
+
+def _fast_master_pose(objs: list[Any]) -> Batch | None:
+    rows = [(o["stamp"], *o["pose"]["position"], *o["pose"]["orientation"], o["button"]) for o in objs]
+    batch = _table(rows, (*_POSE, "button"))
+    return batch if bool(np.all(_unit(batch[1][:, 3:7]))) else None
+
+
+def _fast_master_force(objs: list[Any]) -> Batch | None:
+    return _table([(o["stamp"], *o["force"]) for o in objs], _FORCE)
+
+
+def _fast_switch(objs: list[Any]) -> Batch | None:
+    return _table([(o["stamp"], o["pressed"]) for o in objs], ("pressed",))
+
+
+_FAST: dict[tuple[str, str], Callable[[list[Any]], Batch | None]] = {
+    ("arm", "measured_js"): _fast_arm_js,
+    ("arm", "measured_cp"): _fast_arm_cp,
+    ("arm", "measured_cf"): _fast_arm_cf,
+    ("arm", "gripper"): _fast_arm_gripper,
+    ("master", "pose"): _fast_master_pose,
+    ("master", "force"): _fast_master_force,
+    ("switch", "state"): _fast_switch,
+}
+
+
 @dataclass(frozen=True)
 class StreamKind:
     """How the messages of one (entity, quantity) pair become rows."""
@@ -134,9 +262,27 @@ class StreamKind:
     rows: Callable[[BaseModel], Rows]
 
     @cached_property
-    def many(self) -> TypeAdapter[list[BaseModel]]:
-        """Validates a JSON array of messages in one call (one crossing into pydantic-core per batch)."""
-        return TypeAdapter(list[self.message])  # type: ignore[name-defined]
+    def _wire(self) -> tuple[Callable[[bytes], Any], Callable[[list[Any]], Batch | None]] | None:
+        schema = _WIRE.get((self.entity, self.what))
+        if schema is None:
+            return None
+        return SchemaValidator(schema).validate_json, _FAST[(self.entity, self.what)]
+
+    def fast_rows(self, data: list[bytes]) -> Batch | None:
+        """Rows of a batch of payloads that are all certainly valid, else ``None`` (then the model decides).
+
+        Each payload is parsed on its own (a joined array could pair the halves of two broken messages into
+        two valid-looking ones). Whatever this accepts the model accepts, with the same rows.
+        """
+        wire = self._wire
+        if wire is None or not data:
+            return None
+        validate, rows = wire
+        try:
+            objs = list(map(validate, data))
+        except ValidationError:
+            return None
+        return rows(objs)
 
 
 KINDS: dict[tuple[str, str], StreamKind] = {
@@ -184,7 +330,11 @@ class RejectedSample(InvalidInput):
 
 @dataclass
 class StreamBuffer:
-    """Rows of one stream collected between two commits, with the stream sequences they came from."""
+    """Rows of one stream collected between two commits, with the stream sequences they came from.
+
+    Rows are kept as NumPy chunks in stream order; messages that went the model's way one by one collect in
+    ``stamps``/``flat`` until the next chunk or :meth:`arrays` seals them.
+    """
 
     key: str
     columns: tuple[str, ...] | None = None
@@ -192,6 +342,8 @@ class StreamBuffer:
     flat: list[float] = field(default_factory=list)
     seq_first: int = 0
     seq_last: int = 0
+    _chunks: list[tuple[FloatArray, FloatArray]] = field(default_factory=list)
+    _sealed: int = 0
 
     def add(self, kind: StreamKind, data: bytes, seq: int) -> int:
         """Parse one message and append its rows; returns the number of rows (:class:`RejectedSample` if bad)."""
@@ -204,12 +356,11 @@ class StreamBuffer:
     def add_many(self, kind: StreamKind, data: list[bytes], seqs: list[int]) -> list[tuple[int, RejectedSample]]:
         """Parse messages in stream order and append their rows; returns ``(seq, error)`` of those refused.
 
-        The whole batch is validated as one JSON array; only when that fails
-        are the messages validated one by one, to refuse just the bad ones.
+        A batch the fast path takes (:meth:`StreamKind.fast_rows`) becomes one chunk; otherwise each message
+        is validated by its model on its own, so only the bad ones are refused, each with its own reason.
         """
-        try:
-            messages = kind.many.validate_json(b"[" + b",".join(data) + b"]")
-        except ValidationError:
+        batch = kind.fast_rows(data)
+        if batch is None:
             refused: list[tuple[int, RejectedSample]] = []
             for one, seq in zip(data, seqs, strict=True):
                 try:
@@ -217,41 +368,63 @@ class StreamBuffer:
                 except RejectedSample as exc:
                     refused.append((seq, exc))
             return refused
-        refused = []
-        for message, seq in zip(messages, seqs, strict=True):
-            try:
-                self._append(kind, message, seq)
-            except RejectedSample as exc:
-                refused.append((seq, exc))
-        return refused
+        t, values, columns = batch
+        if self.columns is None:
+            self.columns = columns
+        elif columns != self.columns:
+            return [(seq, self._mismatch(columns)) for seq in seqs]
+        self._seal()
+        if not self.count:
+            self.seq_first = seqs[0]
+        self.seq_last = seqs[-1]
+        self._chunks.append((t, values))
+        self._sealed += t.shape[0]
+        return []
+
+    def _mismatch(self, columns: tuple[str, ...]) -> RejectedSample:
+        return RejectedSample(
+            f"Stream {self.key} has columns {list(self.columns or ())}, the message has {list(columns)}",
+            field=self.key,
+        )
 
     def _append(self, kind: StreamKind, message: BaseModel, seq: int) -> int:
         stamps, flat, columns = kind.rows(message)
         if self.columns is None:
             self.columns = columns
         elif columns != self.columns:
-            raise RejectedSample(
-                f"Stream {self.key} has columns {list(self.columns)}, the message has {list(columns)}",
-                field=self.key,
-            )
-        if not self.stamps:
+            raise self._mismatch(columns)
+        if not self.count:
             self.seq_first = seq
         self.seq_last = seq
         self.stamps.extend(stamps)
         self.flat.extend(flat)
         return len(stamps)
 
+    def _seal(self) -> None:
+        if self.stamps:
+            n_cols = len(self.columns or ())
+            t = np.asarray(self.stamps, dtype=np.float64)
+            self._chunks.append((t, np.asarray(self.flat, dtype=np.float64).reshape(t.shape[0], n_cols)))
+            self._sealed += t.shape[0]
+            self.stamps.clear()
+            self.flat.clear()
+
     @property
     def count(self) -> int:
-        return len(self.stamps)
+        return self._sealed + len(self.stamps)
 
     def arrays(self) -> tuple[FloatArray, FloatArray]:
-        """``t`` shape (N,) and ``values`` shape (N, C) of the buffered rows."""
+        """``t`` shape (N,) and ``values`` shape (N, C) of the buffered rows, in stream order."""
+        self._seal()
         n_cols = len(self.columns or ())
-        t = np.asarray(self.stamps, dtype=np.float64)
-        values = np.asarray(self.flat, dtype=np.float64).reshape(t.shape[0], n_cols)
-        return t, values
+        if not self._chunks:
+            return np.empty(0), np.empty((0, n_cols))
+        if len(self._chunks) == 1:
+            return self._chunks[0]
+        return np.concatenate([c[0] for c in self._chunks]), np.concatenate([c[1] for c in self._chunks], axis=0)
 
     def clear(self) -> None:
         self.stamps.clear()
         self.flat.clear()
+        self._chunks.clear()
+        self._sealed = 0

@@ -91,7 +91,10 @@ async def test_record_then_read_decimate_annotate_export_import_delete(service: 
     # CSV of one stream
     csv = await c.get(f"/api/datasets/{ds_id}/export", params={"format": "csv", "stream": "arm.arm1.state"})
     assert csv.status_code == 200 and csv.headers["content-type"].startswith("text/csv")
-    assert csv.text.splitlines() == ["t,state,is_homed,is_busy", f"{messages[0].stamps[0]!r},1,1,0"]
+    header, *rows = csv.text.splitlines()
+    assert header == "t,state,is_homed,is_busy" and len(rows) == 1
+    # full precision: the text parses back to exactly the published numbers
+    assert [float(x) for x in rows[0].split(",")] == [messages[0].stamps[0], 1.0, 1.0, 0.0]
     # NPZ of the whole data set, imported back under another name
     npz = await c.get(f"/api/datasets/{ds_id}/export")
     archive = np.load(io.BytesIO(npz.content), allow_pickle=False)
