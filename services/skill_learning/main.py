@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import asyncio
-import contextlib
 import logging
 from collections.abc import AsyncIterator
 from contextlib import asynccontextmanager
@@ -56,18 +55,31 @@ def create_app(settings: SkillLearningSettings | None = None) -> FastAPI:
                 # The service counts as started only once the server routes its requests
                 # (nats-py's flush may return before the subscriptions reach it; see shared.bus).
                 await bus.barrier()
-                tasks = [
-                    asyncio.create_task(recorder.run(), name="recorder"),
-                    asyncio.create_task(publish_heartbeats(bus, SERVICE), name="heartbeats"),
-                ]
+                run = asyncio.create_task(recorder.run(), name="recorder")
+
+                def status() -> str:
+                    # A recorder that stopped must not look healthy while the service still answers.
+                    if not run.done():
+                        return "ok"
+                    if run.cancelled():
+                        return "recorder cancelled"
+                    exc = run.exception()
+                    return f"recorder stopped: {exc!r}" if exc is not None else "recorder stopped"
+
+                tasks = [run, asyncio.create_task(publish_heartbeats(bus, SERVICE, status=status), name="heartbeats")]
                 try:
                     yield
                 finally:
                     for task in tasks:
                         task.cancel()
                     for task in tasks:
-                        with contextlib.suppress(asyncio.CancelledError):
+                        try:
                             await task
+                        except asyncio.CancelledError:
+                            pass
+                        except Exception:
+                            # Already reported through the heartbeat status; shut down anyway.
+                            log.exception("%s ended with an error", task.get_name())
                     await recorder.close()
         finally:
             await engine.dispose()

@@ -251,18 +251,22 @@ class Recorder:
         )
         # Pull requests go out by hand and the messages land in a plain subscription: nats-py's fetch() awaits
         # each message with its own timeout task, which costs more than the rest of the recorder per message.
-        self._inbox = self.bus.nc.new_inbox()
-        self._sub = await self.bus.nc.subscribe(self._inbox, cb=self._on_delivery, pending_msgs_limit=-1)
+        inbox = self.bus.nc.new_inbox()
+        sub = await self.bus.nc.subscribe(inbox, cb=self._on_delivery, pending_msgs_limit=-1)
+        # All at once, with no await between: until here ``_sub`` is None and the loop neither pulls (a request
+        # from the old inbox would have the new consumer deliver into nowhere, and a later AckAll would
+        # acknowledge those messages unseen) nor takes what the old subscription left behind.
+        self._inbox, self._sub = inbox, sub
         self._seen = self._cursor
         self._last_msg = None
         self._arrived = []
         self._owed = 0
 
     async def _unsubscribe(self) -> None:
-        if self._sub is not None:
+        sub, self._sub = self._sub, None
+        if sub is not None:
             with contextlib.suppress(Exception):
-                await self._sub.unsubscribe()
-            self._sub = None
+                await sub.unsubscribe()
 
     async def _on_delivery(self, msg: Msg) -> None:
         if not msg.data and msg.headers and msg.headers.get("Status"):
@@ -296,6 +300,10 @@ class Recorder:
 
     async def _step(self) -> None:
         await self._collect_commit()
+        if self._sub is None:
+            # a failed commit is recreating the consumer (see _reset_consumer)
+            await asyncio.sleep(_IDLE_FETCH / 10)
+            return
         if self._owed < self.fetch_batch:
             # a second request waits behind the one being served, so the server never idles between batches;
             # one consumer serves its requests in turn, so messages still arrive in stream order

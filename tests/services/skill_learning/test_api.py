@@ -3,14 +3,24 @@
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import io
 import time
 from collections import Counter
+from pathlib import Path
 
+import nats.js.errors
 import numpy as np
+import pytest
+from sqlalchemy.exc import OperationalError
 
 from services.skill_learning import feed
+from services.skill_learning.main import create_app
+from services.skill_learning.recorder import Recorder
+from services.skill_learning.settings import SkillLearningSettings
 from shared import topics
+from shared.bus import Bus, EmbeddedNats
+from shared.schemas.health import ServiceHealth
 from shared.schemas.samples import RecordingStart, RecordingStatus, RecordingStop
 from tests.services.skill_learning.conftest import Service
 
@@ -178,3 +188,80 @@ async def test_the_gateway_starts_and_stops_recording_over_nats(service: Service
     assert stopped.samples == sum(len(m.stamps) for m in messages)
     nothing = await bus.request_model(topics.RECORDING_STOP, RecordingStop(), RecordingStatus, 5)
     assert not nothing.ok and "No recording" in (nothing.error or "")
+
+
+async def test_failed_commits_acknowledge_nothing_and_are_read_again_exactly_once(service: Service) -> None:
+    c = service.client
+    recorder = service.app.state.recorder
+    r = await c.post("/api/recording/start", json={"name": "flaky store"})
+    assert r.status_code == 200, r.text
+    before = (await service.bus.js.stream_info(topics.RECORDING_STREAM)).state.last_seq
+    real = recorder.sessions
+    failures = 0
+
+    def broken() -> object:
+        nonlocal failures
+        failures += 1
+        raise OperationalError("INSERT INTO sample_blocks", {}, OSError("disk I/O error"))
+
+    recorder.sessions = broken
+    messages = list(feed.cell_messages(0.5, feed=feed.CellFeed(arms=("arm1",), masters=("right",))))
+    try:
+        await feed.publish(service.bus, messages[: len(messages) // 2])
+        await _stream_holds(service, before + len(messages) // 2)
+        end = time.monotonic() + DEADLINE
+        while failures < 3:
+            assert time.monotonic() < end, "the recorder never tried to commit"
+            await asyncio.sleep(0.01)
+        # each failure recreates the consumer: ask until one is there
+        durable = service.settings.skill_learning_consumer
+        while True:
+            with contextlib.suppress(nats.js.errors.NotFoundError):
+                consumer = await service.bus.js.consumer_info(topics.RECORDING_STREAM, durable)
+                break
+            assert time.monotonic() < end, "the recorder's consumer never came back"
+            await asyncio.sleep(0.01)
+        assert consumer.ack_floor is not None and (consumer.ack_floor.stream_seq or 0) <= before
+    finally:
+        recorder.sessions = real
+    await feed.publish(service.bus, messages[len(messages) // 2 :])
+    await _stream_holds(service, before + len(messages))
+    r = await c.post("/api/recording/stop", json={"wait": DEADLINE})
+    assert r.status_code == 200, r.text
+    status = RecordingStatus.model_validate(r.json())
+    assert status.samples == sum(len(m.stamps) for m in messages)
+    expected: Counter[str] = Counter()
+    for m in messages:
+        expected[m.stream] += len(m.stamps)
+    body = (await c.get(f"/api/datasets/{status.dataset_id}")).json()
+    assert body["status"] == "complete" and {s["key"]: s["count"] for s in body["streams"]} == dict(expected)
+
+
+async def test_a_dead_recorder_shows_in_the_service_health(
+    monkeypatch: pytest.MonkeyPatch, tmp_path: Path, embedded_nats: EmbeddedNats
+) -> None:
+    """A recorder loop that died must not leave the service reporting 'ok'."""
+
+    async def broken_run(self: Recorder) -> None:
+        raise RuntimeError("store unreachable")
+
+    monkeypatch.setattr(Recorder, "run", broken_run)
+    settings = SkillLearningSettings(
+        data_dir=tmp_path, nats_url=embedded_nats.url, database_url=f"sqlite+aiosqlite:///{tmp_path / 's.sqlite3'}"
+    )
+    app = create_app(settings)
+    beats: asyncio.Queue[ServiceHealth] = asyncio.Queue()
+    async with app.router.lifespan_context(app):
+        bus: Bus = app.state.bus
+
+        async def collect(beat: ServiceHealth) -> None:
+            await beats.put(beat)
+
+        await bus.subscribe_model(topics.health("skill_learning"), ServiceHealth, collect)
+        await bus.barrier()
+        async with asyncio.timeout(10):
+            while True:
+                beat = await beats.get()
+                if beat.status != "ok":
+                    break
+    assert "store unreachable" in beat.status
