@@ -96,6 +96,18 @@ def bench_virtual_obstacles(
         if elapsed < best:
             best, ours = elapsed, run
     assert ours is not None
+    if obstacle_backend() == "fast":
+        # The pure NumPy path for reference, on the same grid.
+        numpy_best = np.inf
+        for _ in range(repeats):
+            t0 = time.perf_counter()
+            plain = virtual_obstacles(cell, "arm1", grid, postures, model=model, backend="numpy")
+            numpy_best = min(numpy_best, time.perf_counter() - t0)
+        same_numpy = bool(np.array_equal(plain.mask, ours.mask) and np.array_equal(plain.reason, ours.reason))
+        print(
+            f"virtual_obstacles: pure NumPy backend {numpy_best * 1e3:.0f} ms on the same grid, "
+            f"maps {'identical' if same_numpy else 'DIFFER'}"
+        )
     rows = min(fcl_rows, GRID)
     fgrid = port_grid(cell, "arm1", size, rows=rows)
     t0 = time.perf_counter()
