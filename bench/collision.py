@@ -35,7 +35,7 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from shared.cell import CellConfig, arm_kinematics, load_cell
+from shared.cell import CellConfig, arm_kinematics, home_postures, load_cell
 from shared.collision.fcl_backend import fcl_obb_overlap
 from shared.collision.models import CellCollisionModel
 from shared.collision.obb import OBBs, obb_overlap
@@ -45,24 +45,11 @@ from shared.collision.virtual_obstacles import (
     obstacle_backend,
     virtual_obstacles,
 )
-from shared.kinematics.chain import arm_joints_from_instrument_pose, nominal_shaft_direction
-from shared.kinematics.transforms import matrix_from_quaternion, transform_from
+from shared.kinematics.chain import nominal_shaft_direction
+from shared.kinematics.transforms import matrix_from_quaternion
 
 GRID = 50
 SUBCELLS = 5
-
-
-def home_postures(cell: CellConfig) -> dict[str, tuple[np.ndarray, np.ndarray]]:
-    """Each arm with a straight instrument 7 cm inside its port."""
-    out = {}
-    for arm in cell.arms:
-        k = arm_kinematics(cell, arm.name)
-        x = nominal_shaft_direction(k)
-        y = np.cross([0.0, 1.0, 0.0], x)
-        y /= np.linalg.norm(y)
-        sol = arm_joints_from_instrument_pose(k, transform_from(np.stack([x, y, np.cross(x, y)], 1), k.port + 0.07 * x))
-        out[arm.name] = (sol.q, sol.instrument_joints)
-    return out
 
 
 def port_grid(cell: CellConfig, arm: str, size: float, rows: int = GRID) -> SimulationGrid:

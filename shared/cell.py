@@ -44,7 +44,7 @@ from pydantic import (
 
 from shared.errors import ConfigError, NotFound
 from shared.kinematics.calibration import base_from_mount
-from shared.kinematics.chain import ArmKinematics
+from shared.kinematics.chain import ArmKinematics, arm_joints_from_instrument_pose, straight_instrument_pose
 from shared.kinematics.phantom import PhantomGeometry
 from shared.kinematics.robots import ROBOT_MODELS, Branch, RobotModel
 from shared.kinematics.transforms import FloatArray, matrix_from_euler_zyx, transform_from
@@ -406,3 +406,18 @@ def arm_kinematics(cell: CellConfig, arm_name: str) -> ArmKinematics:
     return ArmKinematics(
         robot=arm.robot, T_0_R=arm.T_0_R, instrument=arm.instrument.geometry(), port=cell.port(arm.port)
     )
+
+
+def home_postures(cell: CellConfig, *, depth: float = 0.07) -> dict[str, tuple[FloatArray, FloatArray]]:
+    """Robot and instrument joints of every instrument arm with a straight instrument ``depth`` m inside its port.
+
+    Returns arm name -> (q (6,), instrument joints (4,): roll, wrist, yaw, jaw).
+    """
+    out: dict[str, tuple[FloatArray, FloatArray]] = {}
+    for arm in cell.arms:
+        if arm.instrument is None:
+            continue
+        k = arm_kinematics(cell, arm.name)
+        sol = arm_joints_from_instrument_pose(k, straight_instrument_pose(k, depth))
+        out[arm.name] = (sol.q, sol.instrument_joints)
+    return out

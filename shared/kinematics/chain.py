@@ -264,6 +264,19 @@ def nominal_shaft_direction(arm: ArmKinematics) -> FloatArray:
     return out
 
 
+def straight_instrument_pose(arm: ArmKinematics, depth: float = 0.07) -> FloatArray:
+    """(4, 4) ``T_0_V`` of a straight instrument along :func:`nominal_shaft_direction`, V ``depth`` m past the port.
+
+    x_V along the shaft, y_V horizontal (perpendicular to the basis y axis): the
+    posture a cell is set up in, used as each arm's home.
+    """
+    x = nominal_shaft_direction(arm)
+    y = np.cross([0.0, 1.0, 0.0], x)
+    y /= np.linalg.norm(y)
+    out: FloatArray = transform_from(np.stack([x, y, np.cross(x, y)], axis=1), arm.port + depth * x)
+    return out
+
+
 def sample_instrument_poses(
     arm: ArmKinematics,
     n: int,

@@ -14,9 +14,10 @@ from shared.kinematics.chain import (
     arm_joints_from_instrument_pose,
     instrument_pose_from_arm_joints,
     nominal_shaft_direction,
+    straight_instrument_pose,
 )
 from shared.kinematics.robots import MELFA_RV6SL
-from shared.kinematics.transforms import rotation_angle_between, transform_from
+from shared.kinematics.transforms import rotation_angle_between
 
 
 def _minimal() -> dict[str, object]:
@@ -59,10 +60,10 @@ def test_every_instrument_arm_reaches_its_port(name: str) -> None:
     cell = load_cell(name)
     for arm in cell.arms:
         k = arm_kinematics(cell, arm.name)
-        x = nominal_shaft_direction(k)
-        y = np.cross([0.0, 1.0, 0.0], x)
-        y /= np.linalg.norm(y)
-        T_0_V = transform_from(np.stack([x, y, np.cross(x, y)], axis=1), k.port + 0.07 * x)
+        T_0_V = straight_instrument_pose(k, 0.07)
+        # V lies 7 cm past the port along the shaft, the instrument straight along it.
+        assert np.isclose(np.linalg.norm(T_0_V[:3, 3] - k.port), 0.07)
+        np.testing.assert_allclose(T_0_V[:3, 0], nominal_shaft_direction(k), atol=1e-15)
         sol = arm_joints_from_instrument_pose(k, T_0_V)
         lo, hi = arm.robot.joint_limits.T
         assert np.all((sol.q >= lo) & (sol.q <= hi))

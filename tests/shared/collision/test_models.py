@@ -9,15 +9,13 @@ from typing import Any
 import numpy as np
 import pytest
 
-from shared.cell import CELLS_DIR, CellConfig, arm_kinematics, load_cell, parse_cell
+from shared.cell import CELLS_DIR, CellConfig, arm_kinematics, home_postures, load_cell, parse_cell
 from shared.collision.models import CellCollisionModel, CollisionReport
 from shared.collision.obb import CORNER_SIGNS
 from shared.collision.scene import Box, Scene
 from shared.errors import CollisionDetected, ConfigError, InvalidInput, NotFound
 from shared.kinematics.chain import (
-    arm_joints_from_instrument_pose,
     flange_pose_from_arm_joints,
-    nominal_shaft_direction,
 )
 from shared.kinematics.robots import link_poses_from_joints
 from shared.kinematics.transforms import transform_from
@@ -28,19 +26,6 @@ LINKS = ("base", "link1", "link2", "link3", "link4", "link5")
 def _model_boxes(model: str) -> dict[str, Any]:
     with open(CELLS_DIR / "models" / f"{model}.toml", "rb") as f:
         return tomllib.load(f)["parts"]  # type: ignore[no-any-return]
-
-
-def _home(cell: CellConfig) -> dict[str, tuple[np.ndarray, np.ndarray]]:
-    """Every arm with a straight instrument 7 cm inside its port (as in the cell tests)."""
-    out = {}
-    for arm in cell.arms:
-        k = arm_kinematics(cell, arm.name)
-        x = nominal_shaft_direction(k)
-        y = np.cross([0.0, 1.0, 0.0], x)
-        y /= np.linalg.norm(y)
-        sol = arm_joints_from_instrument_pose(k, transform_from(np.stack([x, y, np.cross(x, y)], 1), k.port + 0.07 * x))
-        out[arm.name] = (sol.q, sol.instrument_joints)
-    return out
 
 
 def _random_postures(cell: CellConfig, rng: np.random.Generator) -> dict[str, tuple[np.ndarray, np.ndarray]]:
@@ -124,7 +109,7 @@ def test_boxes_follow_the_forward_kinematics(aramis: CellConfig, model: CellColl
 
 
 def test_home_postures_of_the_aramis_cell_are_free(aramis: CellConfig, model: CellCollisionModel) -> None:
-    report = model.check(_home(aramis))
+    report = model.check(home_postures(aramis))
     assert report == CollisionReport(collides=False, pairs=())
     report.raise_if_collides()  # no error
 
@@ -176,7 +161,7 @@ def test_arms_driven_into_each_other_are_named() -> None:
 
 
 def test_instrument_shaft_against_a_scene_box(aramis: CellConfig, model: CellCollisionModel) -> None:
-    home = _home(aramis)
+    home = home_postures(aramis)
     k = arm_kinematics(aramis, "arm1")
     F = flange_pose_from_arm_joints(k, home["arm1"][0])
     on_shaft = F[:3, 3] + 0.2 * F[:3, 2]
@@ -210,7 +195,7 @@ def test_numpy_and_fcl_backends_report_the_same_pairs(aramis: CellConfig, model:
 
 
 def test_bad_postures_name_the_input(model: CellCollisionModel, aramis: CellConfig) -> None:
-    home = _home(aramis)
+    home = home_postures(aramis)
     with pytest.raises(NotFound) as nf:
         model.check({"arm9": home["arm1"]})
     assert nf.value.field == "postures"
@@ -258,7 +243,7 @@ def test_other_models_load(name: str) -> None:
     cell = load_cell(name)
     m = CellCollisionModel.from_cell(cell)
     assert {n.split("/")[0] for n in m.names} == {a.name for a in cell.arms}
-    assert not m.check(_home(cell)).collides
+    assert not m.check(home_postures(cell)).collides
 
 
 def test_component_narrow_phase_equals_obb_overlap(aramis: CellConfig, model: CellCollisionModel) -> None:
