@@ -102,8 +102,8 @@ class Sphere:
 
 
 @dataclass(frozen=True, eq=False)
-class Cylinder:
-    """A cylinder along local z, centred on its frame: pose ``T_0`` (4, 4), ``radius``, ``height``, m."""
+class _AxialSolid:
+    """A solid of revolution about local z, centred on its frame: pose ``T_0`` (4, 4), ``radius``, ``height``, m."""
 
     name: str
     T_0: FloatArray
@@ -118,19 +118,13 @@ class Cylinder:
 
 
 @dataclass(frozen=True, eq=False)
-class Cone:
+class Cylinder(_AxialSolid):
+    """A cylinder along local z, centred on its frame: pose ``T_0`` (4, 4), ``radius``, ``height``, m."""
+
+
+@dataclass(frozen=True, eq=False)
+class Cone(_AxialSolid):
     """A cone along local z: base disc of ``radius`` at ``z = -height/2``, apex at ``+height/2``; m."""
-
-    name: str
-    T_0: FloatArray
-    radius: float
-    height: float
-
-    def __post_init__(self) -> None:
-        _name(self.name)
-        object.__setattr__(self, "T_0", _pose(self.T_0, "T_0"))
-        object.__setattr__(self, "radius", _positive(self.radius, "radius"))
-        object.__setattr__(self, "height", _positive(self.height, "height"))
 
 
 @dataclass(frozen=True, eq=False)
