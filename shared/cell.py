@@ -125,6 +125,53 @@ class ControllerConfig(_Model):
     host: str = "127.0.0.1"
     port: int = Field(ge=1, le=65535, description="command / data-link port")
     realtime_port: int | None = Field(default=None, ge=1, le=65535, description="real-time (UDP) port")
+    program_port: int | None = Field(
+        default=None, ge=1, le=65535, description="KUKA: TCP program server that starts and stops RSI"
+    )
+
+
+Vec2 = Annotated[list[float], Field(min_length=2, max_length=2), AfterValidator(_finite)]
+CanNode = Annotated[int, Field(ge=1, le=127, description="CAN node id")]
+
+
+class CanBusConfig(_Model):
+    """The CAN bus of the instrument drives, force amplifiers and foot switches (thesis 2.3).
+
+    ``interface`` and ``channel`` are passed to :func:`can.Bus` unchanged, so any
+    python-can interface works (``socketcan`` / ``can0`` in a lab). The default,
+    ``udp_multicast``, is python-can's bus that crosses process boundaries on one
+    machine without a kernel module: every node is a member of one IPv4 multicast
+    group on the loopback host, and every frame reaches every other node, as on a
+    real bus.
+    """
+
+    interface: str = "udp_multicast"
+    channel: str = "239.74.163.2"
+    port: int = Field(default=43113, ge=1, le=65535, description="UDP port of the udp_multicast interface")
+    bitrate: int = Field(default=1_000_000, gt=0, description="bit/s, for interfaces that take one")
+    options: dict[str, str | int | float | bool] = Field(default_factory=dict, description="extra can.Bus kwargs")
+
+    def bus_kwargs(self) -> dict[str, Any]:
+        """Keyword arguments for :func:`can.Bus`."""
+        kwargs: dict[str, Any] = {"interface": self.interface, "channel": self.channel}
+        if self.interface == "udp_multicast":
+            kwargs["port"] = self.port
+        else:
+            kwargs["bitrate"] = self.bitrate
+        kwargs.update(self.options)
+        return kwargs
+
+
+class ForceSensorConfig(_Model):
+    """Strain gauges on the shaft and their GSV3CAN amplifier (thesis 2.6, 3.3.5)."""
+
+    _angle_fields: ClassVar[frozenset[str]] = frozenset({"gauge_mount_angle"})
+
+    can_node: CanNode
+    gain: Vec2 = Field(default=[2.5e-4, 2.5e-4], description="N per count of the x and y bridges")
+    gauge_mount_angle: float = Field(default=0.0, description="x bridge about the shaft at zero roll, rad")
+    gauge_distance: float = Field(default=0.03, gt=0, description="gauges before the wrist joint along the shaft, m")
+    rate: float = Field(default=1220.0, gt=0, le=1220.0, description="values per second per channel")
 
 
 class InstrumentConfig(_Model):
@@ -142,6 +189,9 @@ class InstrumentConfig(_Model):
     jaw_limits: Interval = Field(default=[0.0, 1.4])
     min_insertion: float = Field(default=0.0, ge=0)
     flange_roll_share: float = Field(default=0.0, ge=0.0, le=1.0)
+    drive_node: CanNode | None = Field(default=None, description="CAN node of the four drive wheels")
+    max_wheel_velocity: float = Field(default=6.0, gt=0, description="rad/s of each drive wheel")
+    force_sensor: ForceSensorConfig | None = None
 
     @model_validator(mode="after")
     def _limits(self) -> Self:
@@ -313,6 +363,39 @@ class MasterConfig(_Model):
         return PhantomGeometry(upside_down=self.upside_down, joint_limits=np.asarray(self.joint_limits))
 
 
+class SwitchBoxConfig(_Model):
+    """The foot switches of the master console (thesis 2.4), a node on the CAN bus."""
+
+    can_node: CanNode = 0x40
+    period: float = Field(default=0.02, gt=0, le=1.0, description="s between state frames")
+    timeout: float = Field(default=0.1, gt=0, le=5.0, description="s of silence after which e-stop is assumed")
+
+
+class TissueConfig(_Model):
+    """A flat tissue surface: linear spring-damper normal force, Coulomb friction (world model)."""
+
+    point: Vec3 = Field(default=[0.0, 0.90, 0.0], description="a point of the surface, basis frame, m")
+    normal: Vec3 = Field(default=[0.0, 1.0, 0.0], description="outward normal, basis frame")
+    stiffness: float = Field(default=300.0, gt=0, description="N/m")
+    damping: float = Field(default=3.0, ge=0, description="N s/m")
+    friction: float = Field(default=0.3, ge=0, description="Coulomb coefficient")
+
+
+class ThreadConfig(_Model):
+    """A suture thread stitched through the tissue at ``anchor``; its free end can be grasped."""
+
+    anchor: Vec3 = Field(default=[0.0, 0.90, 0.0], description="where the thread leaves the tissue, m")
+    free_end: Vec3 = Field(default=[0.02, 0.90, 0.0], description="rest position of the free end, m")
+    length: float = Field(default=0.12, gt=0, description="anchor to free end, m")
+    stiffness: float = Field(default=400.0, gt=0, description="axial stiffness when taut, N/m")
+    capture_radius: float = Field(default=0.004, gt=0, description="a closing gripper this close grasps it, m")
+
+
+class WorldConfig(_Model):
+    tissue: TissueConfig | None = Field(default_factory=TissueConfig)
+    thread: ThreadConfig | None = Field(default_factory=ThreadConfig)
+
+
 class CellConfig(_Model):
     """A whole cell. Names are unique; every reference resolves."""
 
@@ -321,6 +404,9 @@ class CellConfig(_Model):
     ports: list[PortConfig] = Field(default_factory=list)
     arms: list[ArmConfig] = Field(min_length=1)
     masters: list[MasterConfig] = Field(default_factory=list)
+    can: CanBusConfig = Field(default_factory=CanBusConfig)
+    switches: SwitchBoxConfig = Field(default_factory=SwitchBoxConfig)
+    world: WorldConfig = Field(default_factory=WorldConfig)
 
     @model_validator(mode="after")
     def _references(self) -> Self:
@@ -334,6 +420,24 @@ class CellConfig(_Model):
         for i, arm in enumerate(self.arms):
             if arm.port is not None and arm.port not in ports:
                 raise ValueError(f"arms[{i}].port: no port named {arm.port!r} (ports: {sorted(ports)})")
+        # Drives, amplifiers and the switch box share one bus: their node ids must differ.
+        nodes: dict[int, str] = {self.switches.can_node: "switches.can_node"}
+        for i, arm in enumerate(self.arms):
+            inst = arm.instrument
+            if inst is None:
+                continue
+            for where, node in (
+                (f"arms[{i}].instrument.drive_node", inst.drive_node),
+                (
+                    f"arms[{i}].instrument.force_sensor.can_node",
+                    inst.force_sensor.can_node if inst.force_sensor else None,
+                ),
+            ):
+                if node is None:
+                    continue
+                if node in nodes:
+                    raise ValueError(f"{where}: CAN node {node} is already used by {nodes[node]}")
+                nodes[node] = where
         return self
 
     def arm(self, name: str) -> ArmConfig:

@@ -134,3 +134,27 @@ def test_files_that_are_not_cells(tmp_path: Path) -> None:
         load_cell(broken)
     with pytest.raises(ConfigError, match="cannot read"):
         load_cell(tmp_path / "missing.toml")
+
+
+def test_can_nodes_must_be_unique_on_the_bus() -> None:
+    data = _minimal()
+    data["arms"][0]["instrument"].update(drive_node=5, force_sensor={"can_node": 5})  # type: ignore[index]
+    with pytest.raises(ConfigError) as info:
+        parse_cell(data, source="lab.toml")
+    assert "arms[0].instrument.force_sensor.can_node" in info.value.message
+    assert "drive_node" in info.value.message
+    data["arms"][0]["instrument"]["force_sensor"] = {"can_node": 0x40}  # type: ignore[index]
+    with pytest.raises(ConfigError, match=r"switches\.can_node"):
+        parse_cell(data, source="lab.toml")
+
+
+def test_can_bus_settings_reach_python_can() -> None:
+    data = _minimal()
+    data["can"] = {"interface": "socketcan", "channel": "can0", "bitrate": 500000, "options": {"fd": False}}
+    cell = parse_cell(data)
+    assert cell.can.bus_kwargs() == {"interface": "socketcan", "channel": "can0", "bitrate": 500000, "fd": False}
+    # The built-in cells run on the multicast bus that crosses processes without a kernel module.
+    aramis = load_cell("aramis")
+    assert aramis.can.bus_kwargs()["interface"] == "udp_multicast"
+    nodes = [a.instrument.drive_node for a in aramis.arms if a.instrument and a.instrument.drive_node]
+    assert nodes == [1, 2, 3]
