@@ -1,0 +1,470 @@
+"""World model of the simulated cell: instrument poses, tissue contact and a suture thread.
+
+The device simulators move the arms (controller joints) and the instrument drive wheels;
+this module turns those joints into what the instruments touch and what the strain
+gauges on their shafts feel (thesis 2.6, 3.3.5), so that the force path (amplifier
+counts, tare, rotation into the PHANToM frame) and the skill tests run against forces
+that obey simple physics. It is pure logic: NumPy, no I/O, no clock; the caller passes
+the simulation time.
+
+Geometry
+--------
+For every arm that carries an instrument, :meth:`World.update` runs the forward chain of
+:mod:`shared.kinematics.chain` (robot FK ``T_0_F = T_0_R T_R_F``, then the instrument FK
+of :mod:`shared.kinematics.trocar` with roll, wrist and yaw) and takes
+
+* the *tip* ``p = V + jaw_length x_V``, the end of the closed end effector
+  (:func:`~shared.kinematics.trocar.tip_point_from_pose`): the single contact and grasp
+  point of the instrument;
+* the two *jaw tips* ``V + jaw_length (cos(jaw/2) x_V -+ sin(jaw/2) z_V)``, the fingers
+  turned by ``+-jaw/2`` about ``y_V`` (finger 1 is at ``yaw + jaw/2``), for display only.
+
+The tip velocity ``v`` is the backward difference of the tip over the time since the
+previous update. The first update of an arm sets its pose with ``v = 0``; an update at the
+same time as the previous one keeps the previous velocity.
+
+Tissue (``TissueConfig``)
+-------------------------
+A plane through ``point`` with unit outward normal ``n``, a linear spring-damper in the
+normal direction and Coulomb friction on the surface (a Kelvin-Voigt contact, as used in
+haptic rendering of soft tissue):
+
+* penetration ``d = (point - p) . n``; no contact while ``d <= 0``;
+* depth rate ``d' = -v . n``;
+* normal force ``f_n = max(0, k d + c d')``: the damper adds to the spring while the tip
+  goes in and subtracts while it comes out, but the tissue only pushes, it never pulls
+  the tip back in (the clamp keeps the force continuous when ``c d'`` outweighs ``k d``);
+* friction ``f_t = -mu f_n v_t / sqrt(|v_t|^2 + v_s^2)`` with the tangential velocity
+  ``v_t = v - (v . n) n`` and ``v_s = FRICTION_SPEED``. Its magnitude stays below the
+  Coulomb bound ``mu f_n`` and tends to it for ``|v_t| >> v_s``; the regularisation
+  makes the force continuous through zero speed (no chattering between the two signs of
+  a stick-slip law at the servo rate). Choice: no static friction (a resting tip feels
+  none), because a stick state would need a memory of the sticking point that the force
+  path does not need.
+
+Gripper and thread (``ThreadConfig``)
+-------------------------------------
+A gripper is an instrument whose jaw can open past ``JAW_CLOSED`` (an endoscope, with a
+zero jaw range, is not one). It is *closed* while ``jaw < JAW_CLOSED``.
+
+The thread has two ends: the *anchor* end, where it leaves the tissue (``anchor``), and the
+*free* end (resting at ``free_end``). On the closing transition (open in the previous
+update, closed now) a gripper grasps the nearest end within ``capture_radius`` of its
+tip; an already closed gripper that moves onto an end does not. A grasped end follows the
+tip. Opening releases it where it is; it then rests on the tissue (projected onto the
+plane along ``n``) and, if that is farther from the other end than the thread is long, it
+is drawn back along the thread to exactly its length (the thread recoils; a resting end
+that pulled on nothing would store tension forever). A resting end is fixed: the stitch
+holds the anchor end, friction on the tissue the free one.
+
+Choices the issue left open:
+
+* Both ends can be grasped, so two grippers can hold the thread between them (the
+  anchor end is then out of its stitch); one gripper holds one end at most.
+* Handover: a gripper that closes on an end another gripper holds takes it over (the
+  other one stays closed, empty), so a thread can be passed from hand to hand.
+* The thread is a straight elastic string: no tension while the ends are closer than its
+  ``length`` (slack), ``T = stiffness (|e_free - e_anchor| - length)`` when taut. Each
+  holding tip is pulled along the thread towards the other end with ``T``; a resting end
+  feels the reaction, which is not modelled. The thread's own mass, its bending and its
+  contact with the tissue are neglected.
+
+Forces and gauges
+-----------------
+:meth:`World.forces` is the sum of the contact and thread forces on each tip, in frame 0.
+The strain gauges sit on the shaft ``gauge_distance`` before the wrist, inside the body:
+what they carry is the force the distal part transmits, i.e. the tip force (the part
+beyond the gauges is light and static), while the forces of the port on the shaft act
+proximal of them and do not reach them. They measure the lateral components in the gauge
+frame G, ``R_0_G = R_0_F Rz(gauge_mount_angle + roll)`` (:mod:`shared.kinematics.forces`),
+so :meth:`World.gauge_forces` is ``(R_0_G^T f_0)[:2]``, exactly the reading that
+:func:`~shared.kinematics.forces.basis_force_from_gauge` maps back to the lateral part
+``f_0 - (f_0 . z_F) z_F``. Bending moments are not modelled (the thesis calibrates the
+bridges as forces).
+
+Cost: the chain runs once per group of arms that share a robot model and instrument
+lengths (one batched call for the three MELFA instrument arms of the ARAMIS cell), the
+rest is a handful of 3-vectors per arm.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+from numpy.typing import ArrayLike
+
+from shared.cell import CellConfig, ForceSensorConfig, arm_kinematics
+from shared.errors import ConfigError, InvalidInput
+from shared.kinematics.chain import ArmKinematics
+from shared.kinematics.robots import RobotModel, pose_from_joints
+from shared.kinematics.transforms import FloatArray
+from shared.kinematics.trocar import instrument_pose_from_joints
+
+__all__ = ["FRICTION_SPEED", "JAW_CLOSED", "THREAD_ENDS", "World"]
+
+#: A gripper is closed while its jaw opening is below this, rad.
+JAW_CLOSED = 0.05
+#: Tangential speed of the friction regularisation ``v_s``, m/s: at 10 v_s friction reaches 99.5 % of mu N.
+FRICTION_SPEED = 1e-3
+#: Names of the thread's ends, in the order of :attr:`World.thread_ends`.
+THREAD_ENDS: tuple[str, str] = ("anchor", "free")
+
+
+@dataclass
+class _Arm:
+    """Per-arm state; the arrays are allocated once and overwritten."""
+
+    name: str
+    kin: ArmKinematics
+    sensor: ForceSensorConfig | None
+    gripper: bool
+    q: FloatArray = field(default_factory=lambda: np.zeros(6))
+    joints: FloatArray = field(default_factory=lambda: np.zeros(4))  # roll, wrist, yaw, jaw
+    has_q: bool = False
+    has_joints: bool = False
+    posed: bool = False
+    T_0_F: FloatArray = field(default_factory=lambda: np.eye(4))
+    T_0_V: FloatArray = field(default_factory=lambda: np.eye(4))
+    tip: FloatArray = field(default_factory=lambda: np.zeros(3))
+    velocity: FloatArray = field(default_factory=lambda: np.zeros(3))
+    jaw_tips: FloatArray = field(default_factory=lambda: np.zeros((2, 3)))
+    closed: bool = False
+    holding: int | None = None  # index into THREAD_ENDS
+    depth: float = 0.0
+    contact: bool = False
+    f_contact: FloatArray = field(default_factory=lambda: np.zeros(3))
+    f_thread: FloatArray = field(default_factory=lambda: np.zeros(3))
+    force: FloatArray = field(default_factory=lambda: np.zeros(3))
+    gauge: FloatArray = field(default_factory=lambda: np.zeros(2))
+
+
+@dataclass
+class _Group:
+    """Arms whose forward chain is one batched call: same robot parameters and instrument lengths."""
+
+    robot: RobotModel
+    T_0_R: FloatArray  # (n, 4, 4)
+    arms: list[_Arm]
+    # Inputs of the last forward chain: an arm standing still costs no kinematics.
+    last: tuple[list[int], FloatArray, FloatArray] | None = None
+
+
+def _robot_key(robot: RobotModel) -> tuple[bytes, ...]:
+    return tuple(
+        np.asarray(getattr(robot, k), dtype=np.float64).tobytes()
+        for k in ("alpha", "a", "d", "joint_sign", "joint_offset")
+    )
+
+
+def _vector(value: ArrayLike, n: int, name: str) -> FloatArray:
+    try:
+        v = np.asarray(value, dtype=np.float64)
+    except (TypeError, ValueError) as exc:
+        raise InvalidInput(f"{name} is not a numeric array", field=name) from exc
+    if v.shape != (n,):
+        raise InvalidInput(f"Expected {name} with shape ({n},), got {v.shape}", field=name)
+    if not np.all(np.isfinite(v)):
+        raise InvalidInput(f"{name} contains NaN or infinite values", field=name)
+    return v
+
+
+def _vec(v: FloatArray) -> list[float]:
+    return [float(x) for x in v]
+
+
+class World:
+    """Tissue, thread and instrument tips of one cell, advanced by :meth:`update` (module docstring).
+
+    cell : the cell; every arm with an instrument takes part, ``cell.world`` gives the
+           tissue and the thread (either may be ``None``: no contact, no thread)
+    """
+
+    def __init__(self, cell: CellConfig) -> None:
+        self._arms: dict[str, _Arm] = {}
+        groups: dict[tuple[Any, ...], list[_Arm]] = {}
+        for cfg in cell.arms:
+            if cfg.instrument is None:
+                continue
+            kin = arm_kinematics(cell, cfg.name)
+            arm = _Arm(
+                name=cfg.name,
+                kin=kin,
+                sensor=cfg.instrument.force_sensor,
+                gripper=cfg.instrument.jaw_limits[1] > JAW_CLOSED,
+            )
+            if cfg.instrument.drive_node is None:
+                arm.has_joints = True  # nothing drives its joints: they stay at zero
+            self._arms[cfg.name] = arm
+            key = (_robot_key(kin.robot), kin.instrument.shaft_length, kin.instrument.wrist_length)
+            groups.setdefault(key, []).append(arm)
+        self._groups = [
+            _Group(robot=arms[0].kin.robot, T_0_R=np.stack([a.kin.T_0_R for a in arms]), arms=arms)
+            for arms in groups.values()
+        ]
+
+        tissue = cell.world.tissue
+        self._tissue = tissue
+        if tissue is not None:
+            n = np.asarray(tissue.normal, dtype=np.float64)
+            norm = float(np.linalg.norm(n))
+            if norm < 1e-9:
+                raise ConfigError("world.tissue.normal must not be zero", field="world.tissue.normal")
+            self._n = n / norm
+            self._p = np.asarray(tissue.point, dtype=np.float64)
+
+        thread = cell.world.thread
+        self._thread = thread
+        #: (2, 3) positions of the thread's anchor and free ends, m, frame 0.
+        self.thread_ends = np.zeros((2, 3))
+        self._holder: list[str | None] = [None, None]
+        self._tension = 0.0
+        if thread is not None:
+            self.thread_ends[0] = thread.anchor
+            self.thread_ends[1] = thread.free_end
+        self._t: float | None = None
+
+    # ------------------------------------------------------------------ update
+
+    def update(
+        self,
+        t: float,
+        arm_joints: Mapping[str, ArrayLike],
+        instrument_joints: Mapping[str, ArrayLike],
+    ) -> None:
+        """Advance the world to time ``t`` (s) with the newest joints.
+
+        arm_joints        : arm name -> (6,) controller joints q, rad
+        instrument_joints : arm name -> (4,) roll, wrist, yaw, jaw, rad
+        An arm missing from a dict keeps its previous joints; an arm is posed once it has
+        had both. An instrument without drives (``drive_node`` unset: a rigid endoscope)
+        starts with zero instrument joints, so its arm joints alone pose it.
+        Raises :class:`InvalidInput` for an unknown arm, a bad shape, a non-finite value or a
+        time before the previous update; a refused update changes nothing.
+        """
+        if not math.isfinite(t):
+            raise InvalidInput("t is not finite", field="t")
+        if self._t is not None and t < self._t:
+            raise InvalidInput(f"t = {t} is before the previous update at {self._t}", field="t")
+        dt = None if self._t is None else t - self._t
+        # All inputs are checked before any is taken, so a refused update changes nothing.
+        qs = [(self._arm(n, "arm_joints"), _vector(v, 6, f"arm_joints[{n}]")) for n, v in arm_joints.items()]
+        js = [
+            (self._arm(n, "instrument_joints"), _vector(v, 4, f"instrument_joints[{n}]"))
+            for n, v in instrument_joints.items()
+        ]
+        for arm, q in qs:
+            arm.q[:] = q
+            arm.has_q = True
+        for arm, j in js:
+            arm.joints[:] = j
+            arm.has_joints = True
+        self._t = t
+
+        self._forward(dt)
+        self._grip()
+        self._thread_forces()
+        for arm in self._arms.values():
+            self._contact(arm)
+            np.add(arm.f_contact, arm.f_thread, out=arm.force)
+            if arm.sensor is not None and arm.posed:
+                # f_G = R_0_G^T f_0 with R_0_G = R_0_F Rz(mount + roll): first into F, then turn by -(mount + roll).
+                f_F = arm.T_0_F[:3, :3].T @ arm.force
+                a = arm.sensor.gauge_mount_angle + arm.joints[0]
+                c, s = math.cos(a), math.sin(a)
+                arm.gauge[0] = c * f_F[0] + s * f_F[1]
+                arm.gauge[1] = -s * f_F[0] + c * f_F[1]
+
+    def _arm(self, name: str, where: str) -> _Arm:
+        arm = self._arms.get(name)
+        if arm is None:
+            raise InvalidInput(
+                f"{where}: no instrument arm {name!r} (arms: {', '.join(self._arms)})", field=where, arm=name
+            )
+        return arm
+
+    def _forward(self, dt: float | None) -> None:
+        for group in self._groups:
+            idx = [i for i, a in enumerate(group.arms) if a.has_q and a.has_joints]
+            if not idx:
+                continue
+            arms = [group.arms[i] for i in idx]
+            Q = np.stack([a.q for a in arms])
+            J = np.stack([a.joints for a in arms])
+            if (
+                group.last is not None
+                and group.last[0] == idx
+                and np.array_equal(group.last[1], Q)
+                and np.array_equal(group.last[2], J)
+            ):
+                for arm in arms:
+                    arm.velocity[:] = 0.0  # the same pose as at the previous update
+                continue
+            group.last = (idx, Q, J)
+            T_0_F = group.T_0_R[idx] @ pose_from_joints(group.robot, Q)
+            T_0_V = instrument_pose_from_joints(T_0_F, J[:, 0], J[:, 1], J[:, 2], arms[0].kin.instrument)
+            for k, arm in enumerate(arms):
+                arm.T_0_F[:] = T_0_F[k]
+                arm.T_0_V[:] = T_0_V[k]
+                L = arm.kin.instrument.jaw_length
+                V, x, z = T_0_V[k, :3, 3], T_0_V[k, :3, 0], T_0_V[k, :3, 2]
+                tip = V + L * x
+                if arm.posed and dt is not None and dt > 0.0:
+                    np.subtract(tip, arm.tip, out=arm.velocity)
+                    arm.velocity /= dt
+                elif not arm.posed:
+                    arm.velocity[:] = 0.0
+                arm.tip[:] = tip
+                half = 0.5 * arm.joints[3]
+                c, s = math.cos(half), math.sin(half)
+                arm.jaw_tips[0] = V + L * (c * x - s * z)
+                arm.jaw_tips[1] = V + L * (c * x + s * z)
+                arm.posed = True
+
+    # ------------------------------------------------------------------ gripper and thread
+
+    def _follow(self) -> None:
+        for end, holder in enumerate(self._holder):
+            if holder is not None:
+                self.thread_ends[end] = self._arms[holder].tip
+
+    def _grip(self) -> None:
+        self._follow()  # a release below measures the thread from where the other end is now
+        posed = [a for a in self._arms.values() if a.posed and a.gripper]
+        closing: list[_Arm] = []
+        for arm in posed:
+            closed = bool(arm.joints[3] < JAW_CLOSED)
+            if arm.closed and not closed and arm.holding is not None:
+                self._release(arm)
+            elif closed and not arm.closed:
+                closing.append(arm)
+            arm.closed = closed
+        if self._thread is None:
+            return
+        r = self._thread.capture_radius
+        for arm in closing:
+            dist = np.linalg.norm(self.thread_ends - arm.tip, axis=1)
+            end = int(np.argmin(dist))
+            if dist[end] > r:
+                continue
+            previous = self._holder[end]
+            if previous is not None:
+                self._arms[previous].holding = None  # handover: the other gripper stays closed, empty
+            self._holder[end] = arm.name
+            arm.holding = end
+        self._follow()
+
+    def _release(self, arm: _Arm) -> None:
+        assert arm.holding is not None and self._thread is not None
+        end = arm.holding
+        arm.holding = None
+        self._holder[end] = None
+        p = arm.tip.copy()
+        if self._tissue is not None:
+            p -= float(np.dot(p - self._p, self._n)) * self._n
+        other = self.thread_ends[1 - end]
+        u = p - other
+        dist = float(np.linalg.norm(u))
+        if dist > self._thread.length:
+            p = other + u * (self._thread.length / dist)
+        self.thread_ends[end] = p
+
+    def _thread_forces(self) -> None:
+        for arm in self._arms.values():
+            arm.f_thread[:] = 0.0
+        self._tension = 0.0
+        if self._thread is None:
+            return
+        u = self.thread_ends[1] - self.thread_ends[0]  # anchor end -> free end
+        dist = float(np.linalg.norm(u))
+        excess = dist - self._thread.length
+        if excess <= 0.0:
+            return
+        self._tension = self._thread.stiffness * excess
+        u /= dist
+        # The holder of the free end is pulled towards the anchor end (-u), that of the anchor end the other way.
+        for end, sign in ((0, 1.0), (1, -1.0)):
+            holder = self._holder[end]
+            if holder is not None:
+                self._arms[holder].f_thread[:] = (sign * self._tension) * u
+
+    # ------------------------------------------------------------------ tissue
+
+    def _contact(self, arm: _Arm) -> None:
+        arm.f_contact[:] = 0.0
+        arm.contact = False
+        arm.depth = 0.0
+        tissue = self._tissue
+        if tissue is None or not arm.posed:
+            return
+        n = self._n
+        d = float(np.dot(self._p - arm.tip, n))
+        if d <= 0.0:
+            return
+        arm.depth = d
+        arm.contact = True
+        vn = float(np.dot(arm.velocity, n))
+        f_n = max(0.0, tissue.stiffness * d - tissue.damping * vn)  # d' = -v . n
+        v_t = arm.velocity - vn * n
+        speed2 = float(np.dot(v_t, v_t))
+        arm.f_contact[:] = f_n * n
+        if speed2 > 0.0 and f_n > 0.0:
+            arm.f_contact -= (tissue.friction * f_n / math.sqrt(speed2 + FRICTION_SPEED**2)) * v_t
+
+    # ------------------------------------------------------------------ outputs
+
+    def forces(self) -> dict[str, FloatArray]:
+        """Force on each instrument tip, arm name -> (3,) N in frame 0 (zero for an arm not yet posed)."""
+        return {name: arm.force.copy() for name, arm in self._arms.items()}
+
+    def force(self, arm: str) -> FloatArray:
+        """Force on the tip of ``arm``, (3,) N in frame 0; a view, valid until the next update."""
+        return self._arm(arm, "arm").force
+
+    def gauge_force(self, arm: str) -> FloatArray:
+        """Lateral tip force of ``arm`` in its gauge frame, (2,) N; a view, valid until the next update.
+
+        Raises :class:`InvalidInput` for an arm without a force sensor.
+        """
+        a = self._arm(arm, "arm")
+        if a.sensor is None:
+            raise InvalidInput(f"arm {arm!r} has no force sensor", field="arm", arm=arm)
+        return a.gauge
+
+    def gauge_forces(self) -> dict[str, FloatArray]:
+        """Lateral tip force in each force sensor's gauge frame G, arm name -> (2,) N (arms with a sensor)."""
+        return {name: arm.gauge.copy() for name, arm in self._arms.items() if arm.sensor is not None}
+
+    def state(self) -> dict[str, Any]:
+        """JSON-able snapshot: time, per-arm tip, jaw tips, gripper, contact and forces, and the thread."""
+        arms: dict[str, Any] = {}
+        for name, arm in self._arms.items():
+            arms[name] = {
+                "posed": arm.posed,
+                "tip": _vec(arm.tip) if arm.posed else None,
+                "jaw_tips": [_vec(p) for p in arm.jaw_tips] if arm.posed else None,
+                "jaw": float(arm.joints[3]) if arm.has_joints else None,
+                "gripper": None if not arm.gripper else ("closed" if arm.closed else "open"),
+                "holding": None if arm.holding is None else THREAD_ENDS[arm.holding],
+                "contact": arm.contact,
+                "depth": arm.depth,
+                "force": _vec(arm.force),
+                "gauge_force": _vec(arm.gauge) if arm.sensor is not None else None,
+            }
+        out: dict[str, Any] = {"t": self._t, "arms": arms, "tissue": None, "thread": None}
+        if self._tissue is not None:
+            out["tissue"] = {"point": _vec(self._p), "normal": _vec(self._n)}
+        if self._thread is not None:
+            dist = float(np.linalg.norm(self.thread_ends[1] - self.thread_ends[0]))
+            out["thread"] = {
+                "ends": {e: _vec(self.thread_ends[i]) for i, e in enumerate(THREAD_ENDS)},
+                "holders": {e: self._holder[i] for i, e in enumerate(THREAD_ENDS)},
+                "length": self._thread.length,
+                "distance": dist,
+                "taut": dist > self._thread.length,
+                "tension": self._tension,
+            }
+        return out

@@ -1,0 +1,388 @@
+"""The world model: tissue contact, friction, gauge readings and the suture thread, against hand-derived physics.
+
+Instrument tips are placed by the arm's inverse kinematics: a straight instrument (wrist and
+yaw zero) from the port through the chosen tip point, whose forward chain puts the tip back
+there (checked below), so the expected forces follow from the chosen points alone.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from typing import Any
+
+import numpy as np
+import pytest
+
+from services.device_sim.world import FRICTION_SPEED, JAW_CLOSED, World
+from shared.cell import CellConfig, arm_kinematics, home_postures, load_cell, parse_cell
+from shared.errors import InvalidInput
+from shared.kinematics.chain import (
+    arm_joints_from_instrument_pose,
+    flange_pose_from_arm_joints,
+    instrument_pose_from_arm_joints,
+)
+from shared.kinematics.forces import basis_force_from_gauge
+from shared.kinematics.transforms import transform_from
+from shared.kinematics.trocar import tip_point_from_pose
+
+K = 300.0  # default tissue stiffness, N/m
+C = 3.0  # default tissue damping, N s/m
+MU = 0.3  # default friction coefficient
+SURFACE_Y = 0.90  # default tissue plane y = 0.90, normal +y
+OPEN = 0.6  # rad, an open jaw
+UP = np.array([0.0, 1.0, 0.0])
+
+
+def _cell(world: dict[str, Any] | None = None, gauge_mount_angle: float | None = None) -> CellConfig:
+    data = load_cell("aramis").model_dump()
+    if world is not None:
+        data["world"] = world
+    if gauge_mount_angle is not None:
+        data["arms"][0]["instrument"]["force_sensor"]["gauge_mount_angle"] = gauge_mount_angle
+    return parse_cell(data)
+
+
+ARAMIS = _cell()
+
+
+def _joints(
+    cell: CellConfig, arm: str, tip: Any, *, jaw: float = 0.0, roll: float | None = None
+) -> tuple[np.ndarray, np.ndarray]:
+    """(q, instrument joints) of a straight instrument from the port through ``tip``."""
+    k = arm_kinematics(cell, arm)
+    p = np.asarray(tip, dtype=np.float64)
+    x = (p - k.port) / np.linalg.norm(p - k.port)
+    y = np.cross([0.0, 0.0, 1.0], x)
+    y /= np.linalg.norm(y)
+    T_0_V = transform_from(np.stack([x, y, np.cross(x, y)], axis=1), p - k.instrument.jaw_length * x)
+    sol = arm_joints_from_instrument_pose(k, T_0_V)
+    inst = sol.instrument_joints.copy()
+    inst[3] = jaw
+    if roll is not None:
+        inst[0] = roll  # a straight instrument's tip lies on the shaft axis: the roll does not move it
+    return sol.q, inst
+
+
+class _Driver:
+    """Feeds one or two arms' tip targets into a world at a chosen time."""
+
+    def __init__(self, cell: CellConfig = ARAMIS) -> None:
+        self.cell = cell
+        self.world = World(cell)
+
+    def at(self, t: float, **tips: Any) -> None:
+        aj, ij = {}, {}
+        for arm, spec in tips.items():
+            tip, jaw = spec if isinstance(spec, tuple) and len(spec) == 2 and np.ndim(spec[0]) == 1 else (spec, 0.0)
+            aj[arm], ij[arm] = _joints(self.cell, arm, tip, jaw=jaw)
+        self.world.update(t, aj, ij)
+
+
+def test_forward_chain_puts_the_tip_where_the_ik_was_asked() -> None:
+    target = np.array([0.05, 0.91, 0.04])
+    q, inst = _joints(ARAMIS, "arm1", target)
+    k = arm_kinematics(ARAMIS, "arm1")
+    T = instrument_pose_from_arm_joints(k, q, inst[0], inst[1], inst[2])
+    assert np.allclose(tip_point_from_pose(T, k.instrument), target, atol=1e-9)
+    w = World(ARAMIS)
+    w.update(0.0, {"arm1": q}, {"arm1": inst})
+    assert np.allclose(w.state()["arms"]["arm1"]["tip"], target, atol=1e-9)
+
+
+# ------------------------------------------------------------------ tissue
+
+
+def test_tip_above_the_tissue_feels_nothing() -> None:
+    d = _Driver()
+    d.at(0.0, arm1=[0.05, SURFACE_Y + 0.01, 0.04])
+    d.at(0.01, arm1=[0.05, SURFACE_Y + 0.005, 0.04])
+    assert np.array_equal(d.world.forces()["arm1"], np.zeros(3))
+    assert d.world.state()["arms"]["arm1"]["contact"] is False
+
+
+def test_pressed_tip_feels_spring_force_along_the_normal() -> None:
+    depth = 0.004
+    d = _Driver()
+    d.at(0.0, arm1=[0.05, SURFACE_Y - depth, 0.04])
+    f = d.world.forces()["arm1"]
+    assert np.allclose(f, K * depth * UP, atol=1e-9)  # 1.2 N straight up
+    s = d.world.state()["arms"]["arm1"]
+    assert s["contact"] is True and s["depth"] == pytest.approx(depth)
+
+
+def test_tilted_tissue_pushes_along_its_own_normal() -> None:
+    a = math.radians(20.0)
+    n = np.array([0.0, math.cos(a), math.sin(a)])
+    point = np.array([0.05, 0.90, 0.04])
+    cell = _cell({"tissue": {"point": list(point), "normal": list(2.0 * n), "stiffness": 500.0}, "thread": None})
+    d = _Driver(cell)
+    d.at(0.0, arm1=point - 0.003 * n)
+    assert np.allclose(d.world.forces()["arm1"], 500.0 * 0.003 * n, atol=1e-9)
+
+
+@pytest.mark.parametrize(
+    ("d0", "d1", "dt", "expected"),
+    [
+        (0.003, 0.004, 0.01, K * 0.004 + C * 0.1),  # going in at 0.1 m/s: the damper adds
+        (0.004, 0.003, 0.01, K * 0.003 - C * 0.1),  # coming out at 0.1 m/s: it subtracts
+        (0.004, 0.001, 0.001, 0.0),  # coming out at 3 m/s: 0.3 N - 9 N, but tissue never pulls
+    ],
+)
+def test_damping_acts_on_the_depth_rate(d0: float, d1: float, dt: float, expected: float) -> None:
+    d = _Driver()
+    d.at(0.0, arm1=[0.05, SURFACE_Y - d0, 0.04])
+    d.at(dt, arm1=[0.05, SURFACE_Y - d1, 0.04])
+    assert np.allclose(d.world.forces()["arm1"], expected * UP, atol=1e-6)
+
+
+def test_friction_opposes_sliding_and_is_bounded_by_coulomb() -> None:
+    depth, dt = 0.004, 0.01
+    normal = K * depth
+    for speed in (0.05, 0.5 * FRICTION_SPEED, 0.1 * FRICTION_SPEED):
+        d = _Driver()
+        d.at(0.0, arm1=[0.05, SURFACE_Y - depth, 0.04])
+        d.at(dt, arm1=[0.05 + speed * dt, SURFACE_Y - depth, 0.04])  # sliding along +x at constant depth
+        f = d.world.forces()["arm1"]
+        assert f[1] == pytest.approx(normal, abs=1e-6)  # no normal motion: no damping
+        assert f[0] < 0.0  # against the motion
+        assert abs(f[0]) <= MU * normal
+        assert f[2] == pytest.approx(0.0, abs=1e-9)
+        if speed > 10 * FRICTION_SPEED:
+            assert abs(f[0]) > 0.99 * MU * normal
+        if speed < FRICTION_SPEED:
+            # regularised: the force fades continuously to zero with the speed, no jump to mu N
+            assert abs(f[0]) < (speed / FRICTION_SPEED) * MU * normal
+
+
+def test_friction_opposes_any_tangential_direction() -> None:
+    depth, dt = 0.002, 0.01
+    d = _Driver()
+    d.at(0.0, arm1=[0.05, SURFACE_Y - depth, 0.04])
+    step = np.array([-0.3e-3, 0.0, 0.4e-3])  # 0.05 m/s along (-0.6, 0, 0.8)
+    d.at(dt, arm1=np.array([0.05, SURFACE_Y - depth, 0.04]) + step)
+    f = d.world.forces()["arm1"]
+    tangential = f - f[1] * UP
+    assert np.allclose(tangential / np.linalg.norm(tangential), -step / np.linalg.norm(step), atol=1e-6)
+
+
+# ------------------------------------------------------------------ gauges
+
+
+def _sliding_contact(cell: CellConfig, roll: float) -> tuple[World, np.ndarray, np.ndarray]:
+    """arm1 pressed 4 mm in and sliding along +z: a force with both lateral and axial parts."""
+    w = World(cell)
+    q0, i0 = _joints(cell, "arm1", [0.05, SURFACE_Y - 0.004, 0.04], roll=roll)
+    q1, i1 = _joints(cell, "arm1", [0.05, SURFACE_Y - 0.004, 0.0405], roll=roll)
+    w.update(0.0, {"arm1": q0}, {"arm1": i0})
+    w.update(0.01, {"arm1": q1}, {"arm1": i1})
+    T_0_F = flange_pose_from_arm_joints(arm_kinematics(cell, "arm1"), q1)
+    return w, w.forces()["arm1"], T_0_F
+
+
+def test_gauges_at_zero_roll_read_the_flange_lateral_components() -> None:
+    w, f, T_0_F = _sliding_contact(ARAMIS, roll=0.0)
+    f_F = T_0_F[:3, :3].T @ f
+    assert abs(f_F[0]) > 0.05 and abs(f_F[1]) > 0.05  # a real lateral force, not a trivial zero
+    assert np.allclose(w.gauge_forces()["arm1"], f_F[:2], atol=1e-12)
+
+
+def test_gauges_turn_with_the_roll_and_mount_angle_and_map_back() -> None:
+    mount, roll = 0.3, 0.7
+    cell = _cell(gauge_mount_angle=mount)
+    w, f, T_0_F = _sliding_contact(cell, roll=roll)
+    f_F = T_0_F[:3, :3].T @ f
+    a = mount + roll  # the gauge frame is turned by a about z_F: components turn by -a
+    expected = [math.cos(a) * f_F[0] + math.sin(a) * f_F[1], -math.sin(a) * f_F[0] + math.cos(a) * f_F[1]]
+    g = w.gauge_forces()["arm1"]
+    assert np.allclose(g, expected, atol=1e-12)
+    z_F = T_0_F[:3, 2]
+    lateral = f - (f @ z_F) * z_F
+    assert np.allclose(basis_force_from_gauge(g, T_0_F, shaft_roll=roll, gauge_mount_angle=mount), lateral, atol=1e-12)
+
+
+def test_gauges_only_for_arms_with_a_force_sensor() -> None:
+    w = World(ARAMIS)
+    assert set(w.gauge_forces()) == {"arm1", "arm2", "arm3"}  # the endoscope arm has none
+    assert set(w.forces()) == {"arm1", "arm2", "arm3", "arm4"}
+
+
+# ------------------------------------------------------------------ thread
+
+FREE_END = np.array([0.02, 0.90, 0.0])  # default rest position
+ANCHOR = np.array([0.0, 0.90, 0.0])
+
+
+def _state(w: World) -> dict[str, Any]:
+    s = w.state()
+    json.dumps(s)  # JSON-able throughout
+    return s
+
+
+def test_closing_within_the_capture_radius_grasps_the_free_end() -> None:
+    d = _Driver()
+    near = FREE_END + 0.002 * UP  # 2 mm < 4 mm capture radius
+    d.at(0.0, arm1=(near, OPEN))
+    assert _state(d.world)["thread"]["holders"]["free"] is None  # open: not yet
+    d.at(0.01, arm1=(near, 0.0))
+    s = _state(d.world)
+    assert s["thread"]["holders"]["free"] == "arm1"
+    assert s["arms"]["arm1"]["holding"] == "free" and s["arms"]["arm1"]["gripper"] == "closed"
+    lifted = np.array([0.05, 0.91, 0.04])
+    d.at(0.02, arm1=(lifted, 0.0))
+    assert np.allclose(_state(d.world)["thread"]["ends"]["free"], lifted, atol=1e-9)  # the end follows the tip
+
+
+def test_closing_outside_the_capture_radius_does_not_grasp() -> None:
+    d = _Driver()
+    far = FREE_END + 0.006 * UP  # 6 mm > 4 mm
+    d.at(0.0, arm1=(far, OPEN))
+    d.at(0.01, arm1=(far, 0.0))
+    s = _state(d.world)
+    assert s["thread"]["holders"] == {"anchor": None, "free": None}
+    assert np.allclose(s["thread"]["ends"]["free"], FREE_END)
+
+
+def test_a_gripper_that_is_already_closed_does_not_grasp() -> None:
+    d = _Driver()
+    d.at(0.0, arm1=(FREE_END + 0.01 * UP, 0.0))
+    d.at(0.01, arm1=(FREE_END + 0.002 * UP, 0.0))
+    d.at(0.02, arm1=(FREE_END + 0.002 * UP, 0.5 * JAW_CLOSED))  # closing further, still closed
+    assert _state(d.world)["thread"]["holders"]["free"] is None
+
+
+def test_taut_thread_pulls_the_holder_towards_the_anchor() -> None:
+    anchor = np.array([-0.10, 0.90, 0.0])
+    length, stiffness = 0.13, 400.0
+    cell = _cell({"thread": {"anchor": list(anchor), "free_end": list(FREE_END), "length": length}})
+    d = _Driver(cell)
+    grasp = FREE_END + 0.002 * UP
+    d.at(0.0, arm1=(grasp, OPEN))
+    d.at(0.01, arm1=(grasp, 0.0))
+    assert np.allclose(d.world.forces()["arm1"], 0.0)  # 0.12 m of 0.13 m: slack
+    pull = np.array([0.05, 0.91, 0.04])
+    d.at(0.02, arm1=(pull, 0.0))
+    r = anchor - pull
+    dist = np.linalg.norm(r)  # 0.1556 m
+    expected = stiffness * (dist - length) * r / dist  # 10.2 N towards the anchor
+    assert np.allclose(d.world.forces()["arm1"], expected, atol=1e-6)
+    s = _state(d.world)
+    assert s["thread"]["taut"] is True
+    assert s["thread"]["tension"] == pytest.approx(stiffness * (dist - length), abs=1e-6)
+
+
+def test_thread_held_at_both_ends_pulls_the_grippers_together() -> None:
+    length, stiffness = 0.05, 400.0
+    cell = _cell({"thread": {"length": length}})
+    d = _Driver(cell)
+    a_grip, f_grip = ANCHOR + 0.002 * UP, FREE_END + 0.002 * UP
+    d.at(0.0, arm1=(f_grip, OPEN), arm2=(a_grip, OPEN))
+    d.at(0.01, arm1=(f_grip, 0.0), arm2=(a_grip, 0.0))
+    assert _state(d.world)["thread"]["holders"] == {"anchor": "arm2", "free": "arm1"}
+    p1 = np.array([0.05, 0.91, 0.04])
+    d.at(0.02, arm1=(p1, 0.0), arm2=(a_grip, 0.0))
+    r = a_grip - p1
+    dist = np.linalg.norm(r)
+    pull = stiffness * (dist - length) * r / dist
+    f = d.world.forces()
+    assert np.allclose(f["arm1"], pull, atol=1e-6)
+    assert np.allclose(f["arm2"], -pull, atol=1e-6)
+
+
+def test_release_leaves_the_end_on_the_tissue_below_the_tip() -> None:
+    d = _Driver()
+    grasp, lifted = FREE_END + 0.002 * UP, np.array([0.05, 0.91, 0.04])
+    d.at(0.0, arm1=(grasp, OPEN))
+    d.at(0.01, arm1=(grasp, 0.0))
+    d.at(0.02, arm1=(lifted, 0.0))
+    d.at(0.03, arm1=(lifted, OPEN))
+    s = _state(d.world)
+    below = np.array([0.05, SURFACE_Y, 0.04])
+    assert s["thread"]["holders"]["free"] is None and s["arms"]["arm1"]["holding"] is None
+    assert np.allclose(s["thread"]["ends"]["free"], below, atol=1e-9)
+    d.at(0.04, arm1=(grasp, OPEN))  # the open gripper moves away: the end stays
+    assert np.allclose(_state(d.world)["thread"]["ends"]["free"], below, atol=1e-9)
+    assert np.allclose(d.world.forces()["arm1"], 0.0)
+
+
+def test_release_of_a_stretched_thread_lets_it_recoil_to_its_length() -> None:
+    anchor = np.array([-0.10, 0.90, 0.0])
+    length = 0.13
+    cell = _cell({"thread": {"anchor": list(anchor), "free_end": list(FREE_END), "length": length}})
+    d = _Driver(cell)
+    grasp, pull = FREE_END + 0.002 * UP, np.array([0.05, 0.91, 0.04])
+    d.at(0.0, arm1=(grasp, OPEN))
+    d.at(0.01, arm1=(grasp, 0.0))
+    d.at(0.02, arm1=(pull, 0.0))
+    d.at(0.03, arm1=(pull, OPEN))
+    below = np.array([0.05, SURFACE_Y, 0.04])  # 0.155 m from the anchor, longer than the thread
+    expected = anchor + length * (below - anchor) / np.linalg.norm(below - anchor)
+    s = _state(d.world)
+    assert np.allclose(s["thread"]["ends"]["free"], expected, atol=1e-9)
+    assert s["thread"]["tension"] == pytest.approx(0.0, abs=1e-6)
+
+
+def test_handover_passes_the_end_to_the_closing_gripper() -> None:
+    d = _Driver()
+    grasp = FREE_END + 0.002 * UP
+    other = FREE_END + 0.004 * UP  # 2 mm from arm1's tip
+    d.at(0.0, arm1=(grasp, OPEN), arm2=(other, OPEN))
+    d.at(0.01, arm1=(grasp, 0.0), arm2=(other, OPEN))
+    d.at(0.02, arm1=(grasp, 0.0), arm2=(other, 0.0))
+    s = _state(d.world)
+    assert s["thread"]["holders"]["free"] == "arm2"
+    assert s["arms"]["arm1"]["holding"] is None and s["arms"]["arm1"]["gripper"] == "closed"
+
+
+# ------------------------------------------------------------------ inputs and state
+
+
+def test_no_tissue_and_no_thread() -> None:
+    d = _Driver(_cell({"tissue": None, "thread": None}))
+    d.at(0.0, arm1=[0.05, SURFACE_Y - 0.004, 0.04])
+    assert np.allclose(d.world.forces()["arm1"], 0.0)
+    s = _state(d.world)
+    assert s["thread"] is None and s["tissue"] is None
+
+
+def test_state_before_any_update_and_the_endoscope() -> None:
+    s = _state(World(ARAMIS))
+    assert s["t"] is None
+    assert s["arms"]["arm1"]["posed"] is False and s["arms"]["arm1"]["tip"] is None
+    assert s["arms"]["arm4"]["gripper"] is None  # a rigid endoscope grasps nothing
+    assert np.allclose(s["thread"]["ends"]["anchor"], ANCHOR) and np.allclose(s["thread"]["ends"]["free"], FREE_END)
+
+
+def test_bad_input_is_refused() -> None:
+    w = World(ARAMIS)
+    q, inst = _joints(ARAMIS, "arm1", [0.05, 0.91, 0.04])
+    with pytest.raises(InvalidInput) as exc:
+        w.update(0.0, {"nope": q}, {})
+    assert exc.value.field == "arm_joints"
+    with pytest.raises(InvalidInput):
+        w.update(0.0, {"arm1": q[:5]}, {"arm1": inst})
+    with pytest.raises(InvalidInput):
+        w.update(0.0, {"arm1": q}, {"arm1": [0.0, 0.0, math.nan, 0.0]})
+    w.update(1.0, {"arm1": q}, {"arm1": inst})
+    with pytest.raises(InvalidInput) as exc:
+        w.update(0.5, {"arm1": q}, {"arm1": inst})
+    assert exc.value.field == "t"
+
+
+def test_per_arm_accessors_match_the_dicts() -> None:
+    w, f, _ = _sliding_contact(ARAMIS, roll=0.4)
+    assert np.array_equal(w.force("arm1"), f)
+    assert np.array_equal(w.gauge_force("arm1"), w.gauge_forces()["arm1"])
+    with pytest.raises(InvalidInput):
+        w.gauge_force("arm4")  # the endoscope carries no gauges
+    with pytest.raises(InvalidInput):
+        w.force("nope")
+
+
+def test_an_endoscope_without_drives_is_posed_by_its_arm_joints_alone() -> None:
+    q, _ = home_postures(ARAMIS)["arm4"]
+    w = World(ARAMIS)
+    w.update(0.0, {"arm4": q}, {})
+    k = arm_kinematics(ARAMIS, "arm4")
+    T = instrument_pose_from_arm_joints(k, q, 0.0, 0.0, 0.0)
+    assert np.allclose(w.state()["arms"]["arm4"]["tip"], tip_point_from_pose(T, k.instrument), atol=1e-12)
