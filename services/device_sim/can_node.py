@@ -1,0 +1,102 @@
+"""The CAN side of a simulated device: one bus, the fault switches and bus-off (issue: the simulated cell).
+
+:class:`SimCanNode` is the gateway's :class:`CanNode` (same bus handling, same
+dispatcher by id) with what only a simulator needs:
+
+* every frame a device sends passes its :class:`Faults` (``drop_next``,
+  ``drop_rate``, ``silent``, ``delay``);
+* :meth:`bus_off` puts the node's bus-off error frame on the bus (class
+  CAN_ERR_BUSOFF, the node id in ``data[7]``) and then makes the node deaf and
+  mute, as a CAN controller in bus-off state is, until :meth:`recover`. On a real
+  bus the error frame is raised by the controller of each station; the simulated
+  cell has no controllers, so the failing node announces itself.
+
+Incoming frames that a device's decoder refuses are logged as ``reject`` by the
+device itself, with the decoder's message.
+"""
+
+from __future__ import annotations
+
+import asyncio
+from collections.abc import Callable
+
+from services.device_sim.base import EventLog, Faults
+from services.robot_gateway.adapters.can_bus import CanNode, Handler
+from shared.cell import CanBusConfig
+from shared.errors import HardwareError
+from shared.wire.can_frames import Frame, encode_bus_off
+
+
+class SimCanNode(CanNode):
+    """A simulator's bus: faults on send, bus-off injection."""
+
+    def __init__(self, config: CanBusConfig, name: str, node_id: int, log: EventLog, faults: Faults) -> None:
+        super().__init__(config, name)
+        self.node_id = node_id
+        self.log = log
+        self.faults = faults
+        self.is_bus_off = False
+        self.dropped = 0
+
+    def subscribe(self, can_id: int, handler: Handler) -> None:
+        def guarded(frame: Frame, stamp: float) -> None:
+            if not self.is_bus_off:
+                handler(frame, stamp)
+
+        super().subscribe(can_id, guarded)
+
+    def emit(self, frame: Frame) -> bool:
+        """Send a device frame through the fault switches; False if it was not sent."""
+        if self.is_bus_off or not self.is_open:
+            return False
+        if self.faults.should_drop():
+            self.dropped += 1
+            return False
+        if self.faults.delay > 0.0:
+            asyncio.get_running_loop().call_later(self.faults.delay, self._send_late, frame)
+            return True
+        return self._send_now(frame)
+
+    def _send_late(self, frame: Frame) -> None:
+        if not self.is_bus_off and self.is_open:
+            self._send_now(frame)
+
+    def _send_now(self, frame: Frame) -> bool:
+        try:
+            self.send(frame)
+        except HardwareError as exc:
+            self.log.warning(exc.message)
+            return False
+        return True
+
+    def bus_off(self) -> None:
+        """Announce bus-off and go silent (no frames out, none in) until :meth:`recover`."""
+        if self.is_bus_off:
+            return
+        self._send_now(encode_bus_off(self.node_id))
+        self.is_bus_off = True
+        self.log.alarm(f"node {self.node_id} bus-off")
+
+    def recover(self) -> None:
+        if self.is_bus_off:
+            self.is_bus_off = False
+            self.log.info(f"node {self.node_id} recovered from bus-off")
+
+
+async def run_periodic(period: float, step: Callable[[float], None]) -> None:
+    """Call ``step(now)`` every ``period`` seconds on absolute deadlines of the loop clock.
+
+    Deadlines do not drift with the time ``step`` takes; after a stall of more
+    than ten periods the schedule restarts from now instead of catching up in a
+    burst.
+    """
+    loop = asyncio.get_running_loop()
+    deadline = loop.time()
+    while True:
+        deadline += period
+        delay = deadline - loop.time()
+        if delay < -10.0 * period:
+            deadline = loop.time()
+            delay = 0.0
+        await asyncio.sleep(max(delay, 0.0))
+        step(loop.time())

@@ -1,0 +1,339 @@
+"""The CAN adapters against the simulated drives, amplifier and foot switches on a udp_multicast bus."""
+
+from __future__ import annotations
+
+import asyncio
+import socket
+import time
+from collections.abc import AsyncIterator, Callable
+
+import numpy as np
+import pytest
+
+from services.device_sim.amplifier import ForceAmplifier
+from services.device_sim.drives import InstrumentDrives
+from services.device_sim.switches import FootSwitchBox
+from services.robot_gateway.adapters.base import (
+    ForceSensorInterface,
+    InstrumentInterface,
+    Lifecycle,
+    Status,
+    SwitchInterface,
+)
+from services.robot_gateway.adapters.force import CanForceAdapter
+from services.robot_gateway.adapters.instrument import CanInstrumentAdapter
+from services.robot_gateway.adapters.switches import CanSwitchAdapter
+from shared.cell import CanBusConfig
+from shared.errors import CommsTimeout, HardwareError, InvalidInput
+
+DRIVE, AMP, BOX = 0x11, 0x21, 0x40
+LIMITS = np.array([[-4.5, 4.5], [-1.5, 1.5], [-1.0, 1.0], [-1.0, 1.0]])
+GAIN = 2.5e-4
+
+
+def free_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("", 0))
+        return int(s.getsockname()[1])
+
+
+@pytest.fixture
+def bus() -> CanBusConfig:
+    """A bus of its own for each test: the multicast group on a free UDP port."""
+    return CanBusConfig(port=free_port())
+
+
+async def wait_for(predicate: Callable[[], bool], what: str, timeout: float = 5.0) -> None:
+    deadline = time.monotonic() + timeout
+    while not predicate():
+        if time.monotonic() > deadline:
+            raise AssertionError(f"timed out waiting for {what}")
+        await asyncio.sleep(0.005)
+
+
+# --- instrument drives -----------------------------------------------------------------
+
+
+@pytest.fixture
+async def drives(bus: CanBusConfig) -> AsyncIterator[InstrumentDrives]:
+    d = InstrumentDrives(DRIVE, LIMITS, 3.0, bus)
+    await d.start()
+    yield d
+    await d.stop()
+
+
+@pytest.fixture
+async def instrument(bus: CanBusConfig, drives: InstrumentDrives) -> AsyncIterator[CanInstrumentAdapter]:
+    a = CanInstrumentAdapter("inst", bus, DRIVE)
+    await a.configure()
+    yield a
+    await a.shutdown()
+
+
+async def drive_until(a: CanInstrumentAdapter, wheels: list[float], done: Callable[[], bool], what: str) -> None:
+    """The control loop: write every 5 ms (well inside the 100 ms watchdog) until ``done``."""
+    deadline = time.monotonic() + 5.0
+    while not done():
+        assert a.write(0.0, 0.005, np.array(wheels)) == Status.OK
+        if time.monotonic() > deadline:
+            raise AssertionError(f"timed out waiting for {what}")
+        await asyncio.sleep(0.005)
+
+
+async def test_instrument_startup_streaming_and_shutdown(bus: CanBusConfig, drives: InstrumentDrives) -> None:
+    a = CanInstrumentAdapter("inst", bus, DRIVE)
+    assert isinstance(a, InstrumentInterface)
+    assert a.read(0, 0).status == Status.NOT_ACTIVE
+    await a.configure()
+    assert a.lifecycle == Lifecycle.INACTIVE
+    assert a.write(0, 0, np.zeros(4)) == Status.NOT_ACTIVE
+    await a.activate()
+    assert drives.enabled and a.lifecycle == Lifecycle.ACTIVE
+    commands = drives.commands
+    assert a.write(0, 0, np.zeros(3)) == Status.INVALID
+    assert a.write(0, 0, np.array([np.nan, 0, 0, 0])) == Status.INVALID
+    assert a.write(0, 0, np.array([9.0, 0, 0, 0])) == Status.INVALID  # beyond the wire range
+    await asyncio.sleep(0)
+    assert drives.commands == commands  # nothing was sent for the invalid writes
+    target = [0.5, -0.2, 0.3, 0.1]
+    await drive_until(a, target, lambda: abs(a.read(0, 0).wheels[0] - 0.5) < 1e-3, "roll at target")
+    r = a.read(0, 0)
+    np.testing.assert_allclose(r.wheels, target, atol=1e-3)
+    await wait_for(lambda: a.read(0, 0).fresh, "fresh feedback")
+    assert a.read(0, 0).status in (Status.OK, Status.NO_REPLY)
+    assert drives.commands > commands
+    await a.shutdown()
+    assert a.lifecycle == Lifecycle.FINALIZED
+    assert not drives.enabled  # shutdown disabled the drive
+
+
+async def test_instrument_configure_without_drive_times_out(bus: CanBusConfig) -> None:
+    a = CanInstrumentAdapter("inst", bus, DRIVE, reply_timeout=0.2)
+    with pytest.raises(CommsTimeout, match="drive feedback"):
+        await a.configure()
+    assert a.lifecycle == Lifecycle.UNCONFIGURED
+
+
+async def test_instrument_fault_frame_on_limit(instrument: CanInstrumentAdapter, drives: InstrumentDrives) -> None:
+    a = instrument
+    await a.activate()
+    assert a.write(0, 0, np.array([0.0, 0.0, 1.2, 0.0])) == Status.OK  # finger 1 limit is 1.0
+    await wait_for(lambda: a.read(0, 0).status == Status.FAULT, "FAULT")
+    r = a.read(0, 0)
+    assert r.fault is not None and "limit" in r.fault and "wheel 2" in r.fault
+    assert a.write(0, 0, np.zeros(4)) == Status.FAULT
+    assert a.lifecycle == Lifecycle.INACTIVE
+    await a.reset_fault()
+    assert a.lifecycle == Lifecycle.INACTIVE and drives.fault.name == "NONE"
+    await a.activate()
+    assert a.write(0, 0, np.zeros(4)) == Status.OK
+
+
+async def test_instrument_dropped_feedback(instrument: CanInstrumentAdapter, drives: InstrumentDrives) -> None:
+    a = instrument
+    await wait_for(lambda: a.read(0, 0).fresh, "feedback")
+    drives.faults.update(silent=True)
+    await wait_for(lambda: a.read(0, 0).missed >= 5, "missed reads")
+    assert a.read(0, 0).status == Status.NO_REPLY
+    drives.faults.update(silent=False)
+    await wait_for(lambda: a.read(0, 0).status == Status.OK, "feedback again")
+    assert a.read(0, 0).missed <= 1
+
+
+async def test_instrument_bus_off(instrument: CanInstrumentAdapter, drives: InstrumentDrives) -> None:
+    a = instrument
+    await a.activate()
+    drives.bus_off()
+    await wait_for(lambda: a.read(0, 0).status == Status.DISCONNECTED, "DISCONNECTED")
+    assert a.write(0, 0, np.zeros(4)) == Status.DISCONNECTED
+    drives.recover()
+    # the drive missed its commands while bus-off: its watchdog fault is the next thing it says
+    await wait_for(lambda: a.read(0, 0).status == Status.FAULT, "watchdog fault after recovery")
+    assert "watchdog" in (a.read(0, 0).fault or "")
+
+
+# --- force amplifier -------------------------------------------------------------------
+
+
+class World:
+    force = (0.5, -0.25)  # N
+
+
+@pytest.fixture
+async def amp_rig(bus: CanBusConfig) -> AsyncIterator[tuple[ForceAmplifier, CanForceAdapter, World]]:
+    world = World()
+    amp = ForceAmplifier(AMP, bus, lambda: world.force, gain=(GAIN, GAIN), seed=1)
+    await amp.start()
+    a = CanForceAdapter("force", bus, AMP)
+    await a.configure()
+    yield amp, a, world
+    await a.shutdown()
+    await amp.stop()
+
+
+def collect(a: CanForceAdapter, out: list[np.ndarray]) -> int:
+    r = a.read(0, 0)
+    if len(r.counts):
+        out.append(r.counts.copy())
+    return sum(len(c) for c in out)
+
+
+async def test_force_streaming_and_shutdown(amp_rig: tuple[ForceAmplifier, CanForceAdapter, World]) -> None:
+    amp, a, _ = amp_rig
+    assert isinstance(a, ForceSensorInterface)
+    assert not amp.transmitting and a.read(0, 0).status == Status.NOT_ACTIVE
+    await a.activate()
+    assert amp.transmitting
+    got: list[np.ndarray] = []
+    await wait_for(lambda: collect(a, got) >= 300, "300 values")
+    counts = np.concatenate(got)
+    assert counts.shape[1] == 2 and counts.dtype == np.int32
+    # 0.5 N / 2.5e-4 N per count = 2000; -0.25 N -> -1000
+    assert abs(counts[:, 0].mean() - 2000) < 10 and abs(counts[:, 1].mean() + 1000) < 10
+    assert a.lost == 0
+    r = a.read(0, 0)
+    assert len(r.stamps) == len(r.counts) and not r.saturated
+    await a.shutdown()
+    assert not amp.transmitting and a.lifecycle == Lifecycle.FINALIZED
+
+
+async def test_force_configure_without_amplifier_times_out(bus: CanBusConfig) -> None:
+    a = CanForceAdapter("force", bus, AMP, reply_timeout=0.2)
+    with pytest.raises(CommsTimeout):
+        await a.configure()
+
+
+async def test_force_saturation(amp_rig: tuple[ForceAmplifier, CanForceAdapter, World]) -> None:
+    _, a, world = amp_rig
+    world.force = (1e5, 0.0)
+    await a.activate()
+    got: list[np.ndarray] = []
+    saturated = []
+
+    def take() -> int:
+        r = a.read(0, 0)
+        if len(r.counts):
+            got.append(r.counts.copy())
+            saturated.append(r.saturated)
+        return sum(len(c) for c in got)
+
+    await wait_for(lambda: take() >= 50, "values")
+    counts = np.concatenate(got)
+    assert np.all(counts[:, 0] == 32767) and all(saturated)
+    assert np.all(np.abs(counts[:, 1]) < 50)
+
+
+async def test_force_zero_and_set_rate(amp_rig: tuple[ForceAmplifier, CanForceAdapter, World]) -> None:
+    amp, a, _ = amp_rig
+    await a.activate()
+    await a.zero()
+    assert amp.zero == pytest.approx([2000, -1000], abs=20)
+    a.read(0, 0)
+    got: list[np.ndarray] = []
+    await wait_for(lambda: collect(a, got) >= 200, "values after zero")
+    assert np.all(np.abs(np.concatenate(got).mean(axis=0)) < 10)
+    with pytest.raises(HardwareError, match="refused"):
+        await a.set_rate(2000)
+    with pytest.raises(InvalidInput):
+        await a.zero(2)
+    # rate ratio: the interval in which 1220 values/s deliver 300 values holds far fewer at 200 values/s
+    await a.set_rate(1220)
+    a.read(0, 0)
+    got = []
+    t0 = time.monotonic()
+    await wait_for(lambda: collect(a, got) >= 300, "300 values at 1220/s")
+    interval = time.monotonic() - t0
+    fast = collect(a, got)
+    await a.set_rate(200)
+    assert amp.rate == 200
+    a.read(0, 0)
+    await asyncio.sleep(interval)
+    slow = len(a.read(0, 0).counts)
+    assert slow < 0.5 * fast
+
+
+async def test_force_dropped_frames_and_bus_off(amp_rig: tuple[ForceAmplifier, CanForceAdapter, World]) -> None:
+    amp, a, _ = amp_rig
+    await a.activate()
+    got: list[np.ndarray] = []
+    await wait_for(lambda: collect(a, got) >= 10, "first values")  # a gap shows only after a first value
+    amp.faults.update(drop_next=10)
+    await wait_for(lambda: collect(a, got) >= 100 and amp.faults.drop_next == 0, "values after the drops")
+    await wait_for(lambda: a.lost >= 10, "sequence gap")
+    assert a.lost == 10
+    amp.bus_off()
+    await wait_for(lambda: a.read(0, 0).status == Status.DISCONNECTED, "DISCONNECTED")
+    amp.recover()
+    await wait_for(lambda: a.read(0, 0).status == Status.OK, "values after recovery")
+
+
+# --- foot switches ---------------------------------------------------------------------
+
+
+@pytest.fixture
+async def switch_rig(bus: CanBusConfig) -> AsyncIterator[tuple[FootSwitchBox, CanSwitchAdapter]]:
+    box = FootSwitchBox(BOX, bus, period=0.02)
+    await box.start()
+    a = CanSwitchAdapter("switches", bus, BOX, timeout=0.1)
+    await a.configure()
+    await a.activate()
+    yield box, a
+    await a.shutdown()
+    await box.stop()
+
+
+async def test_switch_press_release(switch_rig: tuple[FootSwitchBox, CanSwitchAdapter]) -> None:
+    box, a = switch_rig
+    assert isinstance(a, SwitchInterface)
+    r = a.read(0, 0)
+    assert r.status == Status.OK and not any(r.states.values())
+    box.press("clutch")
+    await wait_for(lambda: a.read(0, 0).states["clutch"], "clutch pressed")
+    box.press("tare")
+    box.release("clutch")
+    await wait_for(lambda: not a.read(0, 0).states["clutch"] and a.read(0, 0).states["tare"], "tare only")
+    assert not a.read(0, 0).states["emergency_stop"]
+
+
+async def test_switch_fail_safe_timeout(switch_rig: tuple[FootSwitchBox, CanSwitchAdapter]) -> None:
+    box, a = switch_rig
+    box.press("start_stop")
+    await wait_for(lambda: a.read(0, 0).states["start_stop"], "start_stop pressed")
+    box.faults.update(silent=True)
+    await wait_for(lambda: a.read(0, 0).status == Status.NO_REPLY, "NO_REPLY")
+    r = a.read(0, 0)
+    assert r.states["emergency_stop"] and r.states["start_stop"]
+    box.faults.update(silent=False)
+    await wait_for(lambda: a.read(0, 0).status == Status.OK, "box back")
+    assert not a.read(0, 0).states["emergency_stop"]
+    box.bus_off()
+    await wait_for(lambda: a.read(0, 0).status == Status.DISCONNECTED, "DISCONNECTED")
+    assert a.read(0, 0).states["emergency_stop"]
+
+
+async def test_switch_configure_without_box_times_out(bus: CanBusConfig) -> None:
+    a = CanSwitchAdapter("switches", bus, BOX, reply_timeout=0.2)
+    with pytest.raises(CommsTimeout):
+        await a.configure()
+    assert a.read(0, 0).states["emergency_stop"]
+
+
+async def test_bus_off_of_another_node_leaves_adapter_connected(bus: CanBusConfig) -> None:
+    box = FootSwitchBox(BOX, bus, period=0.02)
+    amp = ForceAmplifier(AMP, bus, lambda: (0.0, 0.0))
+    await box.start()
+    await amp.start()
+    a = CanSwitchAdapter("switches", bus, BOX)
+    f = CanForceAdapter("force", bus, AMP, reply_timeout=0.2)
+    try:
+        await a.configure()
+        await f.configure()
+        await f.activate()
+        amp.bus_off()
+        await wait_for(lambda: f.read(0, 0).status == Status.DISCONNECTED, "amplifier DISCONNECTED")
+        assert a.read(0, 0).status == Status.OK
+    finally:
+        await f.shutdown()
+        await a.shutdown()
+        await amp.stop()
+        await box.stop()
