@@ -1,6 +1,7 @@
 """The ``aramis`` command line.
 
 ``aramis up``                 start the whole system (embedded default)
+``aramis sim``                run the simulated cell alone (controllers, CAN devices, world)
 ``aramis bench NAME``         run a benchmark from ``bench/`` and print its lines
 ``aramis cell show [CELL]``   validate a cell configuration and print it as JSON
 """
@@ -39,6 +40,21 @@ def _cmd_up(args: argparse.Namespace) -> int:
     return up(settings, extra_env=extra_env)
 
 
+def _cmd_sim(args: argparse.Namespace) -> int:
+    import os
+
+    from services.device_sim.main import main as sim_main
+
+    if args.cell is not None:
+        os.environ["ARAMIS_CELL"] = args.cell
+    if args.port is not None:
+        os.environ["ARAMIS_DEVICE_SIM_PORT"] = str(args.port)
+    if args.melfa_cycle is not None:
+        os.environ["ARAMIS_DEVICE_SIM_MELFA_CYCLE"] = str(args.melfa_cycle)
+    sim_main()
+    return 0
+
+
 def _bench_names() -> list[str]:
     return sorted(p.stem for p in (REPO_ROOT / "bench").glob("*.py") if not p.stem.startswith("_"))
 
@@ -73,6 +89,12 @@ def build_parser() -> argparse.ArgumentParser:
     p_up.add_argument("--host", default=None, help="web UI address (default 127.0.0.1)")
     p_up.add_argument("--port", type=int, default=None, help="web UI port (default 8080)")
     p_up.set_defaults(func=_cmd_up)
+
+    p_sim = sub.add_parser("sim", help="run the simulated cell alone (controllers, CAN devices, world model)")
+    p_sim.add_argument("--cell", default=None, help="built-in cell name or cell TOML file")
+    p_sim.add_argument("--port", type=int, default=None, help="control API port (default 8090)")
+    p_sim.add_argument("--melfa-cycle", type=float, default=None, help="MELFA real-time cycle, s (default 0.00711)")
+    p_sim.set_defaults(func=_cmd_sim)
 
     p_bench = sub.add_parser("bench", help="run a benchmark and print its result lines")
     p_bench.add_argument("name", help="benchmark name (a module in bench/)")

@@ -36,6 +36,8 @@ class ServiceSpec:
 
 #: The services ``aramis up`` starts, in order.
 SERVICES: tuple[ServiceSpec, ...] = (
+    # The simulated cell first: controllers listen before anything tries to reach them.
+    ServiceSpec("device_sim", "services.device_sim"),
     ServiceSpec("frontend", "services.frontend"),
     ServiceSpec("skill_learning", "services.skill_learning"),
 )

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import socket
 import subprocess
 import sys
 from pathlib import Path
@@ -16,7 +17,7 @@ from tests.system import REPO, get_json, running_system
 
 
 def test_up_starts_the_embedded_system_and_stops_it_cleanly(tmp_path: Path) -> None:
-    with running_system(tmp_path, services={"frontend", "skill_learning"}) as system:
+    with running_system(tmp_path, services={"frontend", "skill_learning", "device_sim"}) as system:
         bus_url = str(system.health["bus"])
         # The embedded default: a nats-server of our own, not the one on 4222.
         assert bus_url.startswith("nats://127.0.0.1:") and not bus_url.endswith(":4222")
@@ -26,6 +27,13 @@ def test_up_starts_the_embedded_system_and_stops_it_cleanly(tmp_path: Path) -> N
         # Every service's API from the one origin of the frontend.
         datasets = get_json(f"{system.url}/api/skill_learning/datasets")
         assert datasets is not None and datasets["count"] == 0
+        # The simulated cell of the embedded default: the configured controllers, listening.
+        sim = get_json(f"{system.url}/api/device_sim/status")
+        assert sim is not None and sim["cell"] == "aramis"
+        assert {"arm1.controller", "arm4.controller", "switches"} <= set(sim["devices"])  # type: ignore[arg-type]
+        with socket.create_connection(("127.0.0.1", 10001), timeout=2.0) as link:
+            link.sendall(b"1;1;STATE\r")
+            assert link.recv(256).startswith(b"QoK")
     assert system.proc.returncode == 0
     assert not nats_reachable(bus_url)
     assert get_json(f"{system.url}/api/health") is None

@@ -1,0 +1,165 @@
+"""``aramis bench sim``: four MELFA arms streaming real-time commands to the simulated cell.
+
+Prints (read by a program, keep the format)::
+
+    melfa: <n> arms <s> s cycles <n> missed <n> reply p99 <us> us
+
+The simulated cell (``aramis sim``'s service, the aramis cell, free ports) runs
+as its own process, as in the embedded system; this process plays the
+gateway: one MELFA adapter per arm (data link, SRVON, the MXT program, UDP),
+each fed by its own control task every 3 ms on absolute deadlines (thesis 3.5:
+one control thread per manipulator every 3 ms) with a slow sine around the
+home posture. ``cycles`` are the controllers' real-time cycles (7.11 ms) over
+the measured window, summed over the arms; ``missed`` the cycles in which a
+controller got no fresh MOVE; ``reply p99`` the 99th percentile of the time
+from sending a datagram to receiving its reply (matched by the echoed TCount),
+over every reply of every arm. A line per arm precedes it.
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import json
+import os
+import socket
+import subprocess
+import sys
+import tempfile
+import time
+import urllib.request
+from collections.abc import Sequence
+from pathlib import Path
+
+import numpy as np
+
+from services.robot_gateway.adapters.base import Status
+from services.robot_gateway.adapters.melfa import MelfaAdapter
+from shared.cell import CellConfig, home_postures
+
+REPO = Path(__file__).resolve().parents[1]
+PERIOD = 0.003
+WARMUP = 1.0
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port: int = s.getsockname()[1]
+        return port
+
+
+def _get(url: str) -> dict[str, object] | None:
+    try:
+        with urllib.request.urlopen(url, timeout=1.0) as r:
+            out: dict[str, object] = json.loads(r.read())
+            return out
+    except OSError:
+        return None
+
+
+def _start_sim(data_dir: Path, cycle: float) -> tuple[subprocess.Popen[bytes], str]:
+    port = _free_port()
+    env = {k: v for k, v in os.environ.items() if not k.startswith("ARAMIS_")}
+    env.update(
+        ARAMIS_DATA_DIR=str(data_dir),
+        ARAMIS_DEVICE_SIM_PORT=str(port),
+        ARAMIS_DEVICE_SIM_EPHEMERAL="1",
+        ARAMIS_DEVICE_SIM_MELFA_CYCLE=str(cycle),
+        ARAMIS_LOG_LEVEL="WARNING",
+    )
+    log = (data_dir / "sim.log").open("wb")
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "services.device_sim"], cwd=REPO, env=env, stdout=log, stderr=subprocess.STDOUT
+    )
+    url = f"http://127.0.0.1:{port}/api"
+    end = time.monotonic() + 30.0
+    while _get(f"{url}/status") is None:
+        if proc.poll() is not None or time.monotonic() > end:
+            proc.kill()
+            raise SystemExit(f"the simulated cell did not start; see {data_dir / 'sim.log'}")
+        time.sleep(0.1)
+    return proc, url
+
+
+async def _control(adapter: MelfaAdapter, q0: np.ndarray, phase: float, until: float) -> int:
+    """One arm's control task: a setpoint every PERIOD on absolute deadlines; returns late ticks.
+
+    At ``until`` it leaves the real-time mode itself (END, STOP, SRVOFF), as the gateway
+    does, so that no controller's watchdog sees the stream stop.
+    """
+    loop = asyncio.get_running_loop()
+    amp = np.radians([3.0, 2.0, 2.0, 4.0, 4.0, 6.0])
+    deadline = loop.time()
+    late = 0
+    while True:
+        now = loop.time()
+        if now >= until:
+            await adapter.deactivate()
+            return late
+        q = q0 + amp * np.sin(2 * np.pi * 0.2 * now + phase)
+        adapter.read(now, PERIOD)
+        if adapter.write(now, PERIOD, q) is not Status.OK:
+            raise SystemExit(f"{adapter.name}: write failed with {adapter.read(now, PERIOD).status.name}")
+        deadline += PERIOD
+        delay = deadline - loop.time()
+        if delay < 0:
+            late += 1
+        await asyncio.sleep(max(0.0, delay))
+
+
+def _controller_counts(url: str) -> dict[str, tuple[int, int]]:
+    status = _get(f"{url}/status")
+    assert status is not None
+    devices: dict[str, dict[str, int]] = status["devices"]  # type: ignore[assignment]
+    return {n.split(".")[0]: (d["cycles"], d["missed"]) for n, d in devices.items() if n.endswith(".controller")}
+
+
+async def _run(seconds: float, cycle: float) -> None:
+    with tempfile.TemporaryDirectory(prefix="aramis-bench-sim-") as tmp:
+        proc, url = _start_sim(Path(tmp), cycle)
+        try:
+            cell_data = _get(f"{url}/cell")
+            assert cell_data is not None
+            cell = CellConfig.model_validate(cell_data)
+            homes = home_postures(cell)
+            adapters = [MelfaAdapter.from_arm(a) for a in cell.arms if a.controller.protocol == "melfa-mxt"]
+            for a in adapters:
+                await a.configure()
+                await a.activate()
+            loop = asyncio.get_running_loop()
+            until = loop.time() + WARMUP + seconds
+            tasks = [asyncio.create_task(_control(a, homes[a.name][0], 1.3 * i, until)) for i, a in enumerate(adapters)]
+            await asyncio.sleep(WARMUP)
+            before = _controller_counts(url)
+            n0 = {a.name: a.replies for a in adapters}
+            late = await asyncio.gather(*tasks)
+            after = _controller_counts(url)
+            latencies = []
+            for a, lt in zip(adapters, late, strict=True):
+                lat = a.reply_latencies()[-(a.replies - n0[a.name]) :]
+                latencies.append(lat)
+                c = after[a.name][0] - before[a.name][0]
+                m = after[a.name][1] - before[a.name][1]
+                print(
+                    f"  {a.name}: cycles {c} missed {m} sent {a.sent} replies {a.replies} "
+                    f"reply p50 {np.percentile(lat, 50) * 1e6:.0f} us max {lat.max() * 1e6:.0f} us late ticks {lt}"
+                )
+            for a in adapters:
+                await a.shutdown()
+        finally:
+            proc.terminate()
+            proc.wait(timeout=10)
+    cycles = sum(after[a.name][0] - before[a.name][0] for a in adapters)
+    missed = sum(after[a.name][1] - before[a.name][1] for a in adapters)
+    p99 = np.percentile(np.concatenate(latencies), 99) * 1e6
+    print(f"melfa: {len(adapters)} arms {seconds:g} s cycles {cycles} missed {missed} reply p99 {p99:.0f} us")
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="aramis bench sim", description=__doc__.splitlines()[0])
+    parser.add_argument("--seconds", type=float, default=60.0, help="measured streaming time")
+    parser.add_argument("--cycle", type=float, default=0.00711, help="MELFA real-time cycle, s")
+    args = parser.parse_args(list(argv or []))
+    asyncio.run(_run(args.seconds, args.cycle))
+    return 0

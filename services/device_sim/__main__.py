@@ -1,0 +1,3 @@
+from services.device_sim.main import main
+
+main()

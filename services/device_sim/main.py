@@ -1,0 +1,69 @@
+"""The simulated cell as a service: devices, control API and heartbeats (see :mod:`.host`)."""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import logging
+from collections.abc import AsyncIterator
+from contextlib import asynccontextmanager
+
+import uvicorn
+from fastapi import FastAPI
+
+from services.device_sim import api
+from services.device_sim.host import SimulatedCell
+from services.device_sim.settings import DeviceSimSettings
+from services.http import install_error_handlers
+from shared.bus import open_bus
+from shared.cell import load_cell
+from shared.health import publish_heartbeats
+
+SERVICE = "device_sim"
+log = logging.getLogger(__name__)
+
+
+def create_app(settings: DeviceSimSettings | None = None) -> FastAPI:
+    @asynccontextmanager
+    async def lifespan(app: FastAPI) -> AsyncIterator[None]:
+        cfg = settings or DeviceSimSettings()
+        cell = SimulatedCell(load_cell(cfg.cell), cfg, ephemeral=cfg.device_sim_ephemeral)
+        await cell.start()
+        app.state.cell = cell
+        async with contextlib.AsyncExitStack() as stack:
+            # On its own (``aramis sim`` without a bus) the cell runs without heartbeats.
+            if cfg.nats_url is not None:
+                bus = await stack.enter_async_context(open_bus(cfg, name=SERVICE))
+
+                def status() -> str:
+                    alarms = [n for n, d in cell.devices().items() if d.status().get("alarm")]
+                    return f"alarm: {', '.join(alarms)}" if alarms else "ok"
+
+                beats = asyncio.create_task(publish_heartbeats(bus, SERVICE, status=status), name="heartbeats")
+
+                async def _stop_beats() -> None:
+                    beats.cancel()
+                    with contextlib.suppress(asyncio.CancelledError):
+                        await beats
+
+                stack.push_async_callback(_stop_beats)
+            try:
+                yield
+            finally:
+                await cell.stop()
+
+    app = FastAPI(title="ARAMIS simulated cell", version="0.1.0", lifespan=lifespan)
+    install_error_handlers(app)
+    app.include_router(api.router)
+    return app
+
+
+def main() -> None:
+    settings = DeviceSimSettings()
+    logging.basicConfig(level=settings.log_level, format="%(asctime)s %(name)s %(levelname)s %(message)s")
+    uvicorn.run(
+        create_app(settings),
+        host=settings.device_sim_host,
+        port=settings.device_sim_port,
+        log_level=settings.log_level.lower(),
+    )
