@@ -1,13 +1,16 @@
-"""The CAN side of a simulated device: one bus, the fault switches and bus-off (issue: the simulated cell).
+"""The CAN side of a simulated device: its node on the bus, the fault switches and bus-off (issue: the simulated cell).
 
 :class:`SimCanNode` is the gateway's :class:`CanNode` (same bus handling, same
-dispatcher by id) with what only a simulator needs:
+dispatcher by id; the simulators of one process share one python-can bus, see
+``services.robot_gateway.adapters.can_bus``) with what only a simulator needs:
 
 * every frame a device sends passes its :class:`Faults` (``drop_next``,
   ``drop_rate``, ``silent``, ``delay``);
 * :meth:`bus_off` puts the node's bus-off error frame on the bus (class
   CAN_ERR_BUSOFF, the node id in ``data[7]``) and then makes the node deaf and
-  mute, as a CAN controller in bus-off state is, until :meth:`recover`. On a real
+  mute, as a CAN controller in bus-off state is, until :meth:`recover`. Deaf
+  and mute is this node only: its handlers ignore what the shared reader hands
+  them and it sends nothing, while the other nodes of the process go on. On a real
   bus the error frame is raised by the controller of each station; the simulated
   cell has no controllers, so the failing node announces itself.
 
@@ -28,7 +31,7 @@ from shared.wire.can_frames import Frame, encode_bus_off
 
 
 class SimCanNode(CanNode):
-    """A simulator's bus: faults on send, bus-off injection."""
+    """A simulator's node on the bus: faults on send, bus-off injection."""
 
     def __init__(self, config: CanBusConfig, name: str, node_id: int, log: EventLog, faults: Faults) -> None:
         super().__init__(config, name)

@@ -1,10 +1,20 @@
-"""One python-can bus on the asyncio event loop, and the lifecycle the CAN adapters share (thesis 2.3).
+"""One python-can bus per process on the asyncio event loop, and the lifecycle the CAN adapters share (thesis 2.3).
 
-:class:`CanNode` opens a bus from :class:`shared.cell.CanBusConfig` (any python-can
-interface: ``socketcan`` in a lab, ``udp_multicast`` in the simulated cell),
-reads it on the event loop and hands each frame to the handler registered for
-its id. The device simulators use it too (``services.device_sim.can_node``), so
-the adapter side imports nothing from them.
+:class:`CanNode` is one device's view of a CAN bus opened from
+:class:`shared.cell.CanBusConfig` (any python-can interface: ``socketcan`` in a
+lab, ``udp_multicast`` in the simulated cell): its own handlers by frame id, its
+own error-frame handlers and counters. The device simulators use it too
+(``services.device_sim.can_node``), so the adapter side imports nothing from them.
+
+One bus per process: all nodes of one event loop whose bus settings
+(``CanBusConfig.bus_kwargs()``) are equal share one python-can bus and one
+reader, as a gateway has one socket on ``can0`` and tells its devices apart by
+id. The first :meth:`CanNode.open` creates the bus, the last
+:meth:`CanNode.close` shuts it down. The reader takes each frame from the bus
+once and hands it to every node that subscribes to its id (several may: a
+simulator and an adapter in one process); error frames go to every node. On
+``udp_multicast`` every socket receives every frame, so one socket per node made
+a process of seven nodes decode each frame seven times.
 
 Reading: the bus's file descriptor is watched with ``loop.add_reader`` and every
 wake-up drains the bus with ``recv(timeout=0)`` until it is empty. An interface
@@ -13,11 +23,23 @@ with ``call_soon_threadsafe``. On ``udp_multicast`` the receive buffer of the
 socket is raised to 4 MiB: the default holds only about 256 frames, less than a
 burst of the force amplifier while the loop is busy elsewhere.
 
-Own frames: on ``udp_multicast`` a bus also receives what it sends. A node only
-subscribes to ids that other nodes send (an adapter to feedback, the drive to
-commands), so the echo meets no handler and is dropped.
+Frames a node sends reach the other nodes of its process, as on a real bus, by
+one of two paths, so that each arrives once:
 
-Stamps are ``time.monotonic()`` when the frame is taken from the bus.
+* ``udp_multicast`` loops multicast back to the sending socket (the kernel's
+  ``IP_MULTICAST_LOOP``, on by default), so the shared socket hears its own
+  frames and the reader delivers them like any other frame;
+* every other interface: :meth:`CanNode.send` delivers the frame to the
+  process's nodes itself, on the next turn of the loop (never from inside
+  ``send``, so a handler that answers a frame does not re-enter the sender).
+  An interface that also loops back (``receive_own_messages=True`` on socketcan
+  or the virtual bus) marks the echo ``is_rx=False``; the reader drops those.
+
+A node hears its own frames too; it only subscribes to ids that other nodes send
+(an adapter to feedback, the drive to commands), so they meet no handler.
+
+Stamps are ``time.monotonic()`` when the frame is taken from the bus, or when it
+is sent for the local delivery.
 """
 
 from __future__ import annotations
@@ -43,78 +65,53 @@ Handler = Callable[[Frame, float], None]
 
 RECEIVE_BUFFER = 4 << 20
 
+# Interfaces on which a bus receives the frames it sends, without marking them.
+_LOOPS_BACK = frozenset({"udp_multicast"})
 
-class CanNode:
-    """A python-can bus read on the event loop, with a dispatcher by frame id."""
+_BusKey = tuple[asyncio.AbstractEventLoop, tuple[tuple[str, object], ...]]
 
-    def __init__(self, config: CanBusConfig, name: str, *, receive_buffer: int = RECEIVE_BUFFER) -> None:
-        self.config = config
-        self.name = name
-        self.receive_buffer = receive_buffer
-        self._bus: can.BusABC | None = None
-        self._loop: asyncio.AbstractEventLoop | None = None
-        self._handlers: dict[int, Handler] = {}
-        self._error_handlers: list[Handler] = []
+
+class _SharedBus:
+    """One python-can bus and its reader, shared by the nodes of one loop with the same settings."""
+
+    def __init__(self, key: _BusKey, bus: can.BusABC, loop: asyncio.AbstractEventLoop, interface: str) -> None:
+        self.key = key
+        self.bus: can.BusABC | None = bus
+        self.loop = loop
+        self.local_delivery = interface not in _LOOPS_BACK
+        self.nodes: list[CanNode] = []
+        self.routes: dict[int, list[CanNode]] = {}
+        self.received = 0
+        self.unhandled = 0
         self._fd = -1
         self._thread: threading.Thread | None = None
         self._stop = threading.Event()
-        self.received = 0
-        self.sent = 0
-        self.unhandled = 0
-        self.handler_errors = 0
 
-    @property
-    def is_open(self) -> bool:
-        return self._bus is not None
-
-    def subscribe(self, can_id: int, handler: Handler) -> None:
-        """Call ``handler(frame, stamp)`` for every data frame with ``can_id`` (one handler per id)."""
-        self._handlers[can_id] = handler
-
-    def on_error_frame(self, handler: Handler) -> None:
-        self._error_handlers.append(handler)
-
-    async def open(self) -> None:
-        if self._bus is not None:
-            return
-        self._loop = asyncio.get_running_loop()
-        try:
-            bus = can.Bus(**self.config.bus_kwargs())
-        except (can.CanError, OSError, ValueError) as exc:
-            raise HardwareError(f"{self.name}: cannot open CAN bus {self.config.bus_kwargs()}: {exc}") from exc
-        self._bus = bus
+    def start(self, name: str, receive_buffer: int, enlarge: bool) -> None:
+        bus = self.bus
+        assert bus is not None
         try:
             fd = bus.fileno()
         except NotImplementedError:
             fd = -1
-        if fd >= 0 and self.config.interface == "udp_multicast":
-            self._enlarge_receive_buffer(fd)
+        if fd >= 0 and enlarge:
+            _enlarge_receive_buffer(fd, receive_buffer, name)
         if fd >= 0:
             try:
-                self._loop.add_reader(fd, self._drain)
+                self.loop.add_reader(fd, self._drain)
                 self._fd = fd
             except (NotImplementedError, ValueError, OSError):
                 fd = -1
         if fd < 0:
-            self._stop.clear()
-            self._thread = threading.Thread(target=self._read_thread, name=f"can-{self.name}", daemon=True)
+            self._thread = threading.Thread(target=self._read_thread, name=f"can-{name}", daemon=True)
             self._thread.start()
 
-    def _enlarge_receive_buffer(self, fd: int) -> None:
-        sock = socket.fromfd(fd, socket.AF_INET, socket.SOCK_DGRAM)
-        try:
-            sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, self.receive_buffer)
-        except OSError as exc:
-            log.warning("%s: cannot enlarge the receive buffer: %s", self.name, exc)
-        finally:
-            sock.close()  # the duplicate only; the bus keeps its own descriptor
-
-    async def close(self) -> None:
-        bus, self._bus = self._bus, None
+    async def stop(self) -> None:
+        bus, self.bus = self.bus, None
         if bus is None:
             return
-        if self._fd >= 0 and self._loop is not None:
-            self._loop.remove_reader(self._fd)
+        if self._fd >= 0:
+            self.loop.remove_reader(self._fd)
             self._fd = -1
         if self._thread is not None:
             self._stop.set()
@@ -122,9 +119,183 @@ class CanNode:
             self._thread = None
         bus.shutdown()
 
+    def attach(self, node: CanNode) -> None:
+        self.nodes.append(node)
+        for can_id in node._handlers:
+            self.route(node, can_id)
+
+    def detach(self, node: CanNode) -> None:
+        self.nodes.remove(node)
+        for can_id in list(self.routes):
+            subscribers = self.routes[can_id]
+            if node in subscribers:
+                subscribers.remove(node)
+                if not subscribers:
+                    del self.routes[can_id]
+
+    def route(self, node: CanNode, can_id: int) -> None:
+        subscribers = self.routes.setdefault(can_id, [])
+        if node not in subscribers:
+            subscribers.append(node)
+
+    def deliver(self, frame: Frame, stamp: float) -> None:
+        self.received += 1
+        # copies: a handler may open or close a node of this bus
+        if frame.error:
+            nodes = list(self.nodes)
+        else:
+            subscribers = self.routes.get(frame.can_id)
+            if subscribers is None:
+                self.unhandled += 1
+                return
+            nodes = list(subscribers)
+        for node in nodes:
+            node._dispatch(frame, stamp)
+
+    def _frame(self, msg: can.Message) -> Frame | None:
+        if self.local_delivery and not msg.is_rx:
+            return None  # the echo of a frame of this process, already delivered by send
+        return Frame(msg.arbitration_id, bytes(msg.data), bool(msg.is_error_frame))
+
+    def _drain(self) -> None:
+        bus = self.bus
+        while bus is not None:
+            try:
+                msg = bus.recv(timeout=0)
+            except can.CanError as exc:
+                log.warning("CAN receive failed: %s", exc)
+                return
+            if msg is None:
+                return
+            frame = self._frame(msg)
+            if frame is not None:
+                self.deliver(frame, time.monotonic())
+            bus = self.bus  # a handler may have closed the last node
+
+    def _read_thread(self) -> None:
+        while not self._stop.is_set():
+            bus = self.bus
+            if bus is None:
+                return
+            try:
+                msg = bus.recv(timeout=0.05)
+            except can.CanError as exc:
+                log.warning("CAN receive failed: %s", exc)
+                continue
+            frame = None if msg is None else self._frame(msg)
+            if frame is not None:
+                with contextlib.suppress(RuntimeError):  # the loop closed under us
+                    self.loop.call_soon_threadsafe(self._deliver_if_open, frame, time.monotonic())
+
+    def _deliver_if_open(self, frame: Frame, stamp: float) -> None:
+        if self.bus is not None:
+            self.deliver(frame, stamp)
+
+
+def _enlarge_receive_buffer(fd: int, size: int, name: str) -> None:
+    sock = socket.fromfd(fd, socket.AF_INET, socket.SOCK_DGRAM)
+    try:
+        sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, size)
+    except OSError as exc:
+        log.warning("%s: cannot enlarge the receive buffer: %s", name, exc)
+    finally:
+        sock.close()  # the duplicate only; the bus keeps its own descriptor
+
+
+# The open buses of this process, by event loop and bus settings.
+_BUSES: dict[_BusKey, _SharedBus] = {}
+
+
+def _bus_key(loop: asyncio.AbstractEventLoop, config: CanBusConfig) -> _BusKey:
+    return loop, tuple(sorted(config.bus_kwargs().items()))
+
+
+class CanNode:
+    """One device's view of the process's python-can bus: a dispatcher by frame id, read on the event loop.
+
+    ``received`` counts the frames handed to this node (its ids and error
+    frames), ``unhandled`` the frames on the bus, while this node was open, that
+    no node of the process subscribes to.
+    """
+
+    def __init__(self, config: CanBusConfig, name: str, *, receive_buffer: int = RECEIVE_BUFFER) -> None:
+        self.config = config
+        self.name = name
+        self.receive_buffer = receive_buffer
+        self._shared: _SharedBus | None = None
+        self._handlers: dict[int, Handler] = {}
+        self._error_handlers: list[Handler] = []
+        self._unhandled_base = 0
+        self._unhandled_closed = 0
+        self.received = 0
+        self.sent = 0
+        self.handler_errors = 0
+
+    @property
+    def is_open(self) -> bool:
+        return self._shared is not None
+
+    @property
+    def bus(self) -> can.BusABC | None:
+        """The python-can bus this node shares with the nodes of its process on the same settings (None if closed)."""
+        return None if self._shared is None else self._shared.bus
+
+    @property
+    def unhandled(self) -> int:
+        shared = self._shared
+        if shared is None:
+            return self._unhandled_closed
+        return self._unhandled_closed + shared.unhandled - self._unhandled_base
+
+    def subscribe(self, can_id: int, handler: Handler) -> None:
+        """Call ``handler(frame, stamp)`` for every data frame with ``can_id`` (one handler per id and node)."""
+        self._handlers[can_id] = handler
+        if self._shared is not None:
+            self._shared.route(self, can_id)
+
+    def on_error_frame(self, handler: Handler) -> None:
+        self._error_handlers.append(handler)
+
+    async def open(self) -> None:
+        if self._shared is not None:
+            return
+        loop = asyncio.get_running_loop()
+        key = _bus_key(loop, self.config)
+        shared = _BUSES.get(key)
+        if shared is None:
+            kwargs = self.config.bus_kwargs()
+            try:
+                bus = can.Bus(**kwargs)
+            except (can.CanError, OSError, ValueError) as exc:
+                raise HardwareError(f"{self.name}: cannot open CAN bus {kwargs}: {exc}") from exc
+            shared = _SharedBus(key, bus, loop, self.config.interface)
+            try:
+                shared.start(self.name, self.receive_buffer, enlarge=self.config.interface == "udp_multicast")
+            except BaseException:
+                bus.shutdown()
+                raise
+            _BUSES[key] = shared
+        shared.attach(self)
+        self._shared = shared
+        self._unhandled_base = shared.unhandled
+
+    async def close(self) -> None:
+        shared, self._shared = self._shared, None
+        if shared is None:
+            return
+        self._unhandled_closed += shared.unhandled - self._unhandled_base
+        shared.detach(self)
+        if not shared.nodes:
+            # out of the registry before the await, so that an open meanwhile makes a fresh bus
+            if _BUSES.get(shared.key) is shared:
+                del _BUSES[shared.key]
+            await shared.stop()
+
     def send(self, frame: Frame) -> None:
         """Put ``frame`` on the bus; :class:`HardwareError` if the bus refuses it or is closed."""
-        if self._bus is None:
+        shared = self._shared
+        bus = None if shared is None else shared.bus
+        if shared is None or bus is None:
             raise HardwareError(f"{self.name}: CAN bus is not open")
         msg = can.Message(
             arbitration_id=frame.can_id,
@@ -133,47 +304,20 @@ class CanNode:
             is_error_frame=frame.error,
         )
         try:
-            self._bus.send(msg)
+            bus.send(msg)
         except can.CanError as exc:
             raise HardwareError(f"{self.name}: CAN send failed: {exc}") from exc
         self.sent += 1
+        if shared.local_delivery:
+            shared.loop.call_soon(shared._deliver_if_open, frame, time.monotonic())
 
-    def _drain(self) -> None:
-        bus = self._bus
-        while bus is not None:
-            try:
-                msg = bus.recv(timeout=0)
-            except can.CanError as exc:
-                log.warning("%s: CAN receive failed: %s", self.name, exc)
-                return
-            if msg is None:
-                return
-            self._dispatch(msg, time.monotonic())
-            bus = self._bus  # a handler may have closed the node
-
-    def _read_thread(self) -> None:
-        while not self._stop.is_set():
-            bus, loop = self._bus, self._loop
-            if bus is None or loop is None:
-                return
-            try:
-                msg = bus.recv(timeout=0.05)
-            except can.CanError as exc:
-                log.warning("%s: CAN receive failed: %s", self.name, exc)
-                continue
-            if msg is not None:
-                with contextlib.suppress(RuntimeError):  # the loop closed under us
-                    loop.call_soon_threadsafe(self._dispatch, msg, time.monotonic())
-
-    def _dispatch(self, msg: can.Message, stamp: float) -> None:
+    def _dispatch(self, frame: Frame, stamp: float) -> None:
         self.received += 1
-        frame = Frame(msg.arbitration_id, bytes(msg.data), bool(msg.is_error_frame))
         if frame.error:
             handlers = list(self._error_handlers)
         else:
             handler = self._handlers.get(frame.can_id)
             if handler is None:
-                self.unhandled += 1
                 return
             handlers = [handler]
         for h in handlers:

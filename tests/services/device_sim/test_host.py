@@ -181,7 +181,10 @@ async def test_control_api_steps_on_foot_switches_and_injects_faults(sim: Simula
 async def test_the_endopar_cell_runs_kuka_rsi_and_leaves_the_staubli_to_simulation(tmp_path) -> None:  # type: ignore[no-untyped-def]
     from services.robot_gateway.adapters.kuka import KukaRsiAdapter
 
-    sim = SimulatedCell(load_cell("endopar"), DeviceSimSettings(data_dir=tmp_path), ephemeral=True)
+    # A loaded 2-core test machine can stall the loop for longer than 10 RSI cycles; this test is
+    # about the cell's wiring, the late-reply stop has its own tests.
+    settings = DeviceSimSettings(data_dir=tmp_path, device_sim_rsi_max_late=100)
+    sim = SimulatedCell(load_cell("endopar"), settings, ephemeral=True)
     await sim.start()
     try:
         assert set(sim.controllers) == {"kuka_right", "kuka_left"}

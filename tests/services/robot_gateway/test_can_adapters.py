@@ -1,12 +1,18 @@
-"""The CAN adapters against the simulated drives, amplifier and foot switches on a udp_multicast bus."""
+"""The CAN adapters against the simulated drives, amplifier and foot switches on a udp_multicast bus.
+
+And the one python-can bus per process that their nodes share (``udp_multicast`` and python-can's
+``virtual`` bus, which has no file descriptor and is read by a thread).
+"""
 
 from __future__ import annotations
 
 import asyncio
 import socket
 import time
+import uuid
 from collections.abc import AsyncIterator, Callable
 
+import can
 import numpy as np
 import pytest
 
@@ -20,11 +26,13 @@ from services.robot_gateway.adapters.base import (
     Status,
     SwitchInterface,
 )
+from services.robot_gateway.adapters.can_bus import CanNode
 from services.robot_gateway.adapters.force import CanForceAdapter
 from services.robot_gateway.adapters.instrument import CanInstrumentAdapter
 from services.robot_gateway.adapters.switches import CanSwitchAdapter
 from shared.cell import CanBusConfig
 from shared.errors import CommsTimeout, HardwareError, InvalidInput
+from shared.wire.can_frames import Frame, decode_bus_off, encode_bus_off
 
 DRIVE, AMP, BOX = 0x11, 0x21, 0x40
 LIMITS = np.array([[-4.5, 4.5], [-1.5, 1.5], [-1.0, 1.0], [-1.0, 1.0]])
@@ -337,3 +345,141 @@ async def test_bus_off_of_another_node_leaves_adapter_connected(bus: CanBusConfi
         await a.shutdown()
         await amp.stop()
         await box.stop()
+
+
+# --- one bus per process ---------------------------------------------------------------
+
+X, SENTINEL = 0x181, 0x7E5
+
+
+class Ear:
+    """Records the ids of the data frames a node hands to its handlers."""
+
+    def __init__(self, node: CanNode, *ids: int) -> None:
+        self.ids: list[int] = []
+        for can_id in ids:
+            node.subscribe(can_id, lambda frame, stamp: self.ids.append(frame.can_id))
+
+
+def virtual(**options: str | int | float | bool) -> CanBusConfig:
+    return CanBusConfig(interface="virtual", channel=f"test-{uuid.uuid4().hex}", options=options)
+
+
+def external(config: CanBusConfig) -> can.BusABC:
+    """A bus instance of its own on the same settings: another station on the wire."""
+    return can.Bus(**config.bus_kwargs())
+
+
+def put(bus: can.BusABC, can_id: int) -> None:
+    bus.send(can.Message(arbitration_id=can_id, data=b"\x01\x02", is_extended_id=False))
+
+
+SETTINGS = {"udp_multicast": lambda: CanBusConfig(port=free_port()), "virtual": virtual}
+
+
+@pytest.mark.parametrize("kind", SETTINGS)
+async def test_nodes_on_the_same_settings_share_one_bus(kind: str, monkeypatch: pytest.MonkeyPatch) -> None:
+    config = SETTINGS[kind]()
+    a, b = CanNode(config, "a"), CanNode(config, "b")
+    ear_a, ear_b = Ear(a, X, SENTINEL), Ear(b, X, SENTINEL)
+    other = external(config)
+    try:
+        await a.open()
+        await b.open()
+        assert a.bus is not None and a.bus is b.bus
+        shared = a.bus
+        shutdowns: list[int] = []
+        shutdown = shared.shutdown
+
+        def counting_shutdown() -> None:
+            shutdowns.append(1)
+            shutdown()
+
+        monkeypatch.setattr(shared, "shutdown", counting_shutdown)
+        put(other, X)
+        # the sentinel follows X through the one reader: once it is in, a second copy of X would be too
+        put(other, SENTINEL)
+        await wait_for(lambda: SENTINEL in ear_a.ids and SENTINEL in ear_b.ids, "sentinel on both nodes")
+        assert ear_a.ids == [X, SENTINEL] and ear_b.ids == [X, SENTINEL]
+
+        await a.close()
+        assert not a.is_open and b.bus is shared and not shutdowns
+        put(other, X)
+        put(other, SENTINEL)
+        await wait_for(lambda: ear_b.ids.count(SENTINEL) == 2, "sentinel after one node closed")
+        assert ear_b.ids == [X, SENTINEL, X, SENTINEL]
+        assert ear_a.ids == [X, SENTINEL]  # a closed node hears nothing
+
+        await b.close()
+        assert shutdowns == [1] and b.bus is None
+        c = CanNode(config, "c")
+        await c.open()
+        assert c.bus is not None and c.bus is not shared  # the last close shut the bus: a new one is made
+        await c.close()
+    finally:
+        await a.close()
+        await b.close()
+        other.shutdown()
+
+
+async def test_different_settings_get_different_buses() -> None:
+    a, b = CanNode(CanBusConfig(port=free_port()), "a"), CanNode(CanBusConfig(port=free_port()), "b")
+    await a.open()
+    await b.open()
+    try:
+        assert a.bus is not None and b.bus is not None and a.bus is not b.bus
+    finally:
+        await a.close()
+        await b.close()
+
+
+@pytest.mark.parametrize(
+    "config",
+    [
+        pytest.param(lambda: CanBusConfig(port=free_port()), id="udp_multicast-loops-back"),
+        pytest.param(virtual, id="virtual-local-delivery"),
+        pytest.param(lambda: virtual(receive_own_messages=True), id="virtual-echo-dropped"),
+    ],
+)
+async def test_a_frame_sent_reaches_the_other_nodes_of_the_process_once(config: Callable[[], CanBusConfig]) -> None:
+    settings = config()
+    sender, listener, also = CanNode(settings, "sender"), CanNode(settings, "listener"), CanNode(settings, "also")
+    ear, ear_also = Ear(listener, X, SENTINEL), Ear(also, X)
+    other = external(settings)
+    ear_other: list[int] = []
+    try:
+        for node in (sender, listener, also):
+            await node.open()
+        sender.send(Frame(X, b"\x01"))
+        sender.send(Frame(SENTINEL, b""))
+        await wait_for(lambda: SENTINEL in ear.ids, "sentinel on the listener")
+        assert ear.ids == [X, SENTINEL] and ear_also.ids == [X]
+        # and the frames went out on the wire as well
+        deadline = time.monotonic() + 5.0
+        while SENTINEL not in ear_other and time.monotonic() < deadline:
+            msg = await asyncio.to_thread(other.recv, 0.05)
+            if msg is not None:
+                ear_other.append(msg.arbitration_id)
+        assert ear_other == [X, SENTINEL]
+    finally:
+        for node in (sender, listener, also):
+            await node.close()
+        other.shutdown()
+
+
+async def test_error_frames_reach_every_node_of_the_process() -> None:
+    config = CanBusConfig(port=free_port())
+    a, b = CanNode(config, "a"), CanNode(config, "b")
+    errors_a: list[Frame] = []
+    errors_b: list[Frame] = []
+    a.on_error_frame(lambda frame, stamp: errors_a.append(frame))
+    b.on_error_frame(lambda frame, stamp: errors_b.append(frame))
+    await a.open()
+    await b.open()
+    try:
+        a.send(encode_bus_off(AMP))
+        await wait_for(lambda: bool(errors_a) and bool(errors_b), "bus-off on both nodes")
+        assert decode_bus_off(errors_a[0]) == AMP and decode_bus_off(errors_b[0]) == AMP
+    finally:
+        await a.close()
+        await b.close()
