@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import argparse
 import asyncio
+import gc
 import json
 import os
 import socket
@@ -127,11 +128,12 @@ async def _run(seconds: float, cycle: float) -> None:
             for a in adapters:
                 await a.configure()
                 await a.activate()
+            gc.freeze()  # as the gateway does: no full collection pass over the start-up objects
             loop = asyncio.get_running_loop()
             until = loop.time() + WARMUP + seconds
             tasks = [asyncio.create_task(_control(a, homes[a.name][0], 1.3 * i, until)) for i, a in enumerate(adapters)]
             await asyncio.sleep(WARMUP)
-            before = _controller_counts(url)
+            before = await asyncio.to_thread(_controller_counts, url)  # not on the loop the arms run on
             n0 = {a.name: a.replies for a in adapters}
             late = await asyncio.gather(*tasks)
             after = _controller_counts(url)

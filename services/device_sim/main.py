@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import gc
 import logging
 from collections.abc import AsyncIterator
 from contextlib import asynccontextmanager
@@ -30,6 +31,10 @@ def create_app(settings: DeviceSimSettings | None = None) -> FastAPI:
         cell = SimulatedCell(load_cell(cfg.cell), cfg, ephemeral=cfg.device_sim_ephemeral)
         await cell.start()
         app.state.cell = cell
+        # Everything built so far lives as long as the process: keep it out of the garbage
+        # collector's scans, whose full pass over it took ~60 ms here, longer than eight
+        # controller cycles without an answer.
+        gc.freeze()
         async with contextlib.AsyncExitStack() as stack:
             # On its own (``aramis sim`` without a bus) the cell runs without heartbeats.
             if cfg.nats_url is not None:
