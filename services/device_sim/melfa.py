@@ -352,11 +352,13 @@ class MelfaController:
         while True:
             deadline += self.cycle
             delay = deadline - loop.time()
-            if delay > 0:
-                await asyncio.sleep(delay)
-            elif delay < -10 * self.cycle:
+            if delay < -10 * self.cycle:
                 # Far behind (a stalled machine): restart the grid instead of a burst of ticks.
                 deadline = loop.time()
+            # Yield even when late: the datagrams that arrived during a stall are processed
+            # between the catch-up ticks, so the watchdog judges what the client sent, not
+            # how long this process was descheduled.
+            await asyncio.sleep(max(delay, 0.0))
             self._tick()
 
     def _tick(self) -> None:
