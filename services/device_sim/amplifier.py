@@ -33,14 +33,13 @@ have sent while nobody listened.
 from __future__ import annotations
 
 import asyncio
-import contextlib
 import math
 import random
 from collections.abc import Callable, Sequence
 from typing import Any
 
 from services.device_sim.base import EventLog, Faults
-from services.device_sim.can_node import SimCanNode, run_periodic
+from services.device_sim.can_node import SimCanDevice
 from shared.cell import CanBusConfig, ForceSensorConfig
 from shared.errors import InvalidInput
 from shared.kinematics.forces import COUNTS_MAX, COUNTS_MIN
@@ -64,7 +63,7 @@ MAX_LATENESS = 0.05
 ForceSource = Callable[[], "Sequence[float] | FloatArray"]
 
 
-class ForceAmplifier:
+class ForceAmplifier(SimCanDevice):
     """A GSV3CAN with the x and y bridges of one instrument, a node on the CAN bus."""
 
     def __init__(
@@ -110,8 +109,8 @@ class ForceAmplifier:
         self._t0 = 0.0
         self._k = 0
         self._started_at = 0.0
-        self._node: SimCanNode | None = None
-        self._task: asyncio.Task[None] | None = None
+        self._node = None
+        self._task = None
         self.sent = 0
         self.skipped = 0
         self.saturated = 0
@@ -130,40 +129,11 @@ class ForceAmplifier:
             sensor.can_node, bus, force_source, finger_speed, gain=tuple(sensor.gain), rate=sensor.rate, **kwargs
         )
 
-    @property
-    def node(self) -> SimCanNode | None:
-        """The node on the bus while started (``bus_off()`` / ``recover()`` live there too)."""
-        return self._node
-
     async def start(self) -> None:
         if self._task is not None:
             return
-        node = SimCanNode(self.bus_config, self.name, self.node_id, self.log, self.faults)
-        node.subscribe(cob_id(FC_RSDO, self.node_id), self._on_command)
-        await node.open()
-        self._node = node
         self._started_at = asyncio.get_running_loop().time()
-        self._task = asyncio.create_task(run_periodic(self.burst_period, self._burst), name=self.name)
-        self.log.info(f"started on node {self.node_id}")
-
-    async def stop(self) -> None:
-        task, self._task = self._task, None
-        if task is not None:
-            task.cancel()
-            with contextlib.suppress(asyncio.CancelledError):
-                await task
-        node, self._node = self._node, None
-        if node is not None:
-            await node.close()
-            self.log.info("stopped")
-
-    def bus_off(self) -> None:
-        if self._node is not None:
-            self._node.bus_off()
-
-    def recover(self) -> None:
-        if self._node is not None:
-            self._node.recover()
+        await self._open({cob_id(FC_RSDO, self.node_id): self._on_command}, self.burst_period, self._burst)
 
     def status(self) -> dict[str, Any]:
         return {

@@ -21,6 +21,7 @@ device itself, with the decoder's message.
 from __future__ import annotations
 
 import asyncio
+import contextlib
 from collections.abc import Callable
 
 from services.device_sim.base import EventLog, Faults
@@ -84,6 +85,58 @@ class SimCanNode(CanNode):
         if self.is_bus_off:
             self.is_bus_off = False
             self.log.info(f"node {self.node_id} recovered from bus-off")
+
+
+class SimCanDevice:
+    """What the simulated CAN devices share: one node, one periodic task, stop, bus-off, recover.
+
+    A subclass sets ``name``, ``node_id``, ``bus_config``, ``log`` and ``faults``, and
+    starts itself with :meth:`_open`.
+    """
+
+    name: str
+    node_id: int
+    bus_config: CanBusConfig
+    log: EventLog
+    faults: Faults
+    _node: SimCanNode | None = None
+    _task: asyncio.Task[None] | None = None
+
+    @property
+    def node(self) -> SimCanNode | None:
+        """The device's CAN node while started (for bus-off injection), else None."""
+        return self._node
+
+    async def _open(
+        self, subscriptions: dict[int, Handler], period: float, step: Callable[[float], None]
+    ) -> SimCanNode:
+        node = SimCanNode(self.bus_config, self.name, self.node_id, self.log, self.faults)
+        for can_id, handler in subscriptions.items():
+            node.subscribe(can_id, handler)
+        await node.open()
+        self._node = node
+        self._task = asyncio.create_task(run_periodic(period, step), name=self.name)
+        self.log.info(f"started on node {self.node_id}")
+        return node
+
+    async def stop(self) -> None:
+        task, self._task = self._task, None
+        if task is not None:
+            task.cancel()
+            with contextlib.suppress(asyncio.CancelledError):
+                await task
+        node, self._node = self._node, None
+        if node is not None:
+            await node.close()
+            self.log.info("stopped")
+
+    def bus_off(self) -> None:
+        if self._node is not None:
+            self._node.bus_off()
+
+    def recover(self) -> None:
+        if self._node is not None:
+            self._node.recover()
 
 
 async def run_periodic(period: float, step: Callable[[float], None]) -> None:

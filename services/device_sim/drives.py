@@ -25,14 +25,13 @@ tension disturbance).
 from __future__ import annotations
 
 import asyncio
-import contextlib
 from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike
 
 from services.device_sim.base import EventLog, Faults
-from services.device_sim.can_node import SimCanNode, run_periodic
+from services.device_sim.can_node import SimCanDevice
 from services.device_sim.servo import JointServo
 from shared.cell import CanBusConfig, InstrumentConfig
 from shared.errors import InvalidInput
@@ -73,7 +72,7 @@ def wheel_limits_from_instrument(instrument: InstrumentConfig) -> FloatArray:
     )
 
 
-class InstrumentDrives:
+class InstrumentDrives(SimCanDevice):
     """The four wheel drives of one instrument, a node on the CAN bus."""
 
     def __init__(
@@ -110,8 +109,8 @@ class InstrumentDrives:
         self.bus_config = bus
         self._servo = JointServo(q0, lim, np.full(4, max_wheel_velocity), np.full(4, max_acceleration), tau=tau)
         self._status = DriveStatus(DriveFault.NONE, None, False)
-        self._node: SimCanNode | None = None
-        self._task: asyncio.Task[None] | None = None
+        self._node = None
+        self._task = None
         self._last_command = 0.0
         self._last_status = 0.0
         self.commands = 0
@@ -147,40 +146,18 @@ class InstrumentDrives:
     def fault(self) -> DriveFault:
         return self._status.fault
 
-    @property
-    def node(self) -> SimCanNode | None:
-        """The node on the bus while started (``bus_off()`` / ``recover()`` live there too)."""
-        return self._node
-
     async def start(self) -> None:
         if self._task is not None:
             return
-        node = SimCanNode(self.bus_config, self.name, self.node_id, self.log, self.faults)
-        node.subscribe(cob_id(FC_RPDO1, self.node_id), self._on_command)
-        node.subscribe(cob_id(FC_RSDO, self.node_id), self._on_control)
-        await node.open()
-        self._node = node
-        self._task = asyncio.create_task(run_periodic(self.period, self._cycle), name=self.name)
-        self.log.info(f"started on node {self.node_id}")
-
-    async def stop(self) -> None:
-        task, self._task = self._task, None
-        if task is not None:
-            task.cancel()
-            with contextlib.suppress(asyncio.CancelledError):
-                await task
-        node, self._node = self._node, None
-        if node is not None:
-            await node.close()
-            self.log.info("stopped")
-
-    def bus_off(self) -> None:
-        if self._node is not None:
-            self._node.bus_off()
+        await self._open(
+            {cob_id(FC_RPDO1, self.node_id): self._on_command, cob_id(FC_RSDO, self.node_id): self._on_control},
+            self.period,
+            self._cycle,
+        )
 
     def recover(self) -> None:
+        super().recover()
         if self._node is not None:
-            self._node.recover()
             self._send_status(self._loop_time())
 
     def status(self) -> dict[str, Any]:

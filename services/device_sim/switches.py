@@ -10,19 +10,17 @@ use in place of a foot; an unknown switch name is an error.
 
 from __future__ import annotations
 
-import asyncio
-import contextlib
 from typing import Any
 
 from services.device_sim.base import EventLog, Faults
-from services.device_sim.can_node import SimCanNode, run_periodic
+from services.device_sim.can_node import SimCanDevice
 from services.robot_gateway.adapters.base import SWITCH_NAMES
 from shared.cell import CanBusConfig, SwitchBoxConfig
 from shared.errors import InvalidInput
 from shared.wire.can_frames import encode_switch_state
 
 
-class FootSwitchBox:
+class FootSwitchBox(SimCanDevice):
     """The foot switches, a node on the CAN bus."""
 
     def __init__(self, node: int, bus: CanBusConfig, period: float = 0.02, *, name: str | None = None) -> None:
@@ -36,8 +34,8 @@ class FootSwitchBox:
         self.faults = Faults()
         self._states = dict.fromkeys(SWITCH_NAMES, False)
         self._counter = 0
-        self._node: SimCanNode | None = None
-        self._task: asyncio.Task[None] | None = None
+        self._node = None
+        self._task = None
         self.sent = 0
 
     @classmethod
@@ -48,31 +46,11 @@ class FootSwitchBox:
         """Switch name -> pressed (a copy)."""
         return dict(self._states)
 
-    @property
-    def node(self) -> SimCanNode | None:
-        """The node on the bus while started (``bus_off()`` / ``recover()`` live there too)."""
-        return self._node
-
     async def start(self) -> None:
         if self._task is not None:
             return
-        node = SimCanNode(self.bus_config, self.name, self.node_id, self.log, self.faults)
-        await node.open()
-        self._node = node
-        self._task = asyncio.create_task(run_periodic(self.period, lambda now: self._send()), name=self.name)
+        await self._open({}, self.period, lambda now: self._send())
         self._send()
-        self.log.info(f"started on node {self.node_id}")
-
-    async def stop(self) -> None:
-        task, self._task = self._task, None
-        if task is not None:
-            task.cancel()
-            with contextlib.suppress(asyncio.CancelledError):
-                await task
-        node, self._node = self._node, None
-        if node is not None:
-            await node.close()
-            self.log.info("stopped")
 
     def set(self, name: str, pressed: bool) -> None:
         if name not in self._states:
@@ -90,13 +68,9 @@ class FootSwitchBox:
     def release(self, name: str) -> None:
         self.set(name, False)
 
-    def bus_off(self) -> None:
-        if self._node is not None:
-            self._node.bus_off()
-
     def recover(self) -> None:
+        super().recover()
         if self._node is not None:
-            self._node.recover()
             self._send()
 
     def status(self) -> dict[str, Any]:

@@ -3,9 +3,7 @@
 from __future__ import annotations
 
 import asyncio
-import socket
-import time
-from collections.abc import AsyncIterator, Callable
+from collections.abc import AsyncIterator
 
 import numpy as np
 import pytest
@@ -15,29 +13,10 @@ from services.robot_gateway.adapters.can_bus import CanNode
 from shared.cell import CanBusConfig, InstrumentConfig
 from shared.wire import can_frames as cf
 from shared.wire.can_frames import DriveControl, DriveFault, Frame
+from tests.waiting import wait_for
 
 NODE = 0x11
 LIMITS = np.array([[-4.5, 4.5], [-1.5, 1.5], [-1.0, 1.0], [-1.0, 1.0]])
-
-
-def free_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("", 0))
-        return int(s.getsockname()[1])
-
-
-@pytest.fixture
-def bus() -> CanBusConfig:
-    """A bus of its own for each test: the multicast group on a free UDP port."""
-    return CanBusConfig(port=free_port())
-
-
-async def wait_for(predicate: Callable[[], bool], what: str, timeout: float = 5.0) -> None:
-    deadline = time.monotonic() + timeout
-    while not predicate():
-        if time.monotonic() > deadline:
-            raise AssertionError(f"timed out waiting for {what}")
-        await asyncio.sleep(0.005)
 
 
 class Probe:

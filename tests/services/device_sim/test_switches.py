@@ -2,10 +2,7 @@
 
 from __future__ import annotations
 
-import asyncio
-import socket
-import time
-from collections.abc import AsyncIterator, Callable
+from collections.abc import AsyncIterator
 
 import pytest
 
@@ -15,28 +12,9 @@ from services.robot_gateway.adapters.can_bus import CanNode
 from shared.cell import CanBusConfig, SwitchBoxConfig
 from shared.errors import InvalidInput
 from shared.wire import can_frames as cf
+from tests.waiting import wait_for
 
 NODE = 0x40
-
-
-def free_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("", 0))
-        return int(s.getsockname()[1])
-
-
-@pytest.fixture
-def bus() -> CanBusConfig:
-    """A bus of its own for each test: the multicast group on a free UDP port."""
-    return CanBusConfig(port=free_port())
-
-
-async def wait_for(predicate: Callable[[], bool], what: str, timeout: float = 5.0) -> None:
-    deadline = time.monotonic() + timeout
-    while not predicate():
-        if time.monotonic() > deadline:
-            raise AssertionError(f"timed out waiting for {what}")
-        await asyncio.sleep(0.005)
 
 
 @pytest.fixture

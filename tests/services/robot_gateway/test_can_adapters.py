@@ -7,7 +7,6 @@ And the one python-can bus per process that their nodes share (``udp_multicast``
 from __future__ import annotations
 
 import asyncio
-import socket
 import time
 import uuid
 from collections.abc import AsyncIterator, Callable
@@ -33,30 +32,11 @@ from services.robot_gateway.adapters.switches import CanSwitchAdapter
 from shared.cell import CanBusConfig
 from shared.errors import CommsTimeout, HardwareError, InvalidInput
 from shared.wire.can_frames import Frame, decode_bus_off, encode_bus_off
+from tests.waiting import free_udp_port, wait_for
 
 DRIVE, AMP, BOX = 0x11, 0x21, 0x40
 LIMITS = np.array([[-4.5, 4.5], [-1.5, 1.5], [-1.0, 1.0], [-1.0, 1.0]])
 GAIN = 2.5e-4
-
-
-def free_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("", 0))
-        return int(s.getsockname()[1])
-
-
-@pytest.fixture
-def bus() -> CanBusConfig:
-    """A bus of its own for each test: the multicast group on a free UDP port."""
-    return CanBusConfig(port=free_port())
-
-
-async def wait_for(predicate: Callable[[], bool], what: str, timeout: float = 5.0) -> None:
-    deadline = time.monotonic() + timeout
-    while not predicate():
-        if time.monotonic() > deadline:
-            raise AssertionError(f"timed out waiting for {what}")
-        await asyncio.sleep(0.005)
 
 
 # --- instrument drives -----------------------------------------------------------------
@@ -374,7 +354,7 @@ def put(bus: can.BusABC, can_id: int) -> None:
     bus.send(can.Message(arbitration_id=can_id, data=b"\x01\x02", is_extended_id=False))
 
 
-SETTINGS = {"udp_multicast": lambda: CanBusConfig(port=free_port()), "virtual": virtual}
+SETTINGS = {"udp_multicast": lambda: CanBusConfig(port=free_udp_port()), "virtual": virtual}
 
 
 @pytest.mark.parametrize("kind", SETTINGS)
@@ -423,7 +403,7 @@ async def test_nodes_on_the_same_settings_share_one_bus(kind: str, monkeypatch: 
 
 
 async def test_different_settings_get_different_buses() -> None:
-    a, b = CanNode(CanBusConfig(port=free_port()), "a"), CanNode(CanBusConfig(port=free_port()), "b")
+    a, b = CanNode(CanBusConfig(port=free_udp_port()), "a"), CanNode(CanBusConfig(port=free_udp_port()), "b")
     await a.open()
     await b.open()
     try:
@@ -436,7 +416,7 @@ async def test_different_settings_get_different_buses() -> None:
 @pytest.mark.parametrize(
     "config",
     [
-        pytest.param(lambda: CanBusConfig(port=free_port()), id="udp_multicast-loops-back"),
+        pytest.param(lambda: CanBusConfig(port=free_udp_port()), id="udp_multicast-loops-back"),
         pytest.param(virtual, id="virtual-local-delivery"),
         pytest.param(lambda: virtual(receive_own_messages=True), id="virtual-echo-dropped"),
     ],
@@ -468,7 +448,7 @@ async def test_a_frame_sent_reaches_the_other_nodes_of_the_process_once(config: 
 
 
 async def test_error_frames_reach_every_node_of_the_process() -> None:
-    config = CanBusConfig(port=free_port())
+    config = CanBusConfig(port=free_udp_port())
     a, b = CanNode(config, "a"), CanNode(config, "b")
     errors_a: list[Frame] = []
     errors_b: list[Frame] = []
