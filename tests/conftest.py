@@ -16,18 +16,38 @@ tests that need isolation from whatever else talks to a shared server.
 Tests on a shared server must not assume they are alone on it: use unique
 subjects and stream names (``uuid``) and create streams only on servers the
 test owns.
+
+Hangs
+-----
+``kill -USR1 <pytest pid>`` prints the stack of every asyncio task to stderr:
+a hung async test waits in some task that ``faulthandler`` does not show.
 """
 
 from __future__ import annotations
 
+import asyncio
 import os
+import signal
+import sys
 from collections.abc import Iterator
+from types import FrameType
 
 import pytest
 
 from shared.bus import EmbeddedNats, nats_server_info
 
 TEST_NATS_URL_ENV = "ARAMIS_TEST_NATS_URL"
+
+
+def _print_tasks(_signum: int, _frame: FrameType | None) -> None:
+    # Every loop's tasks, not only the running one's (a private set; absent on some versions).
+    for task in list(getattr(asyncio.tasks, "_all_tasks", ())):
+        print(f"--- {task!r}", file=sys.stderr)
+        task.print_stack(file=sys.stderr)
+    sys.stderr.flush()
+
+
+signal.signal(signal.SIGUSR1, _print_tasks)
 FORCE_EMBEDDED_ENV = "ARAMIS_TEST_NATS_EMBEDDED"
 DEFAULT_TEST_NATS_URL = "nats://127.0.0.1:4222"
 

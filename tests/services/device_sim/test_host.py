@@ -41,7 +41,7 @@ async def _until(predicate: Callable[[], bool], timeout: float = 5.0, what: str 
 
 @pytest.fixture
 async def sim(tmp_path) -> AsyncIterator[SimulatedCell]:  # type: ignore[no-untyped-def]
-    settings = DeviceSimSettings(data_dir=tmp_path, device_sim_world_rate=500.0)
+    settings = DeviceSimSettings(data_dir=tmp_path)
     cell = SimulatedCell(load_cell("aramis"), settings, ephemeral=True)
     await cell.start()
     try:
