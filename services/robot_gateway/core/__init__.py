@@ -1,0 +1,15 @@
+"""Pure logic of the robot gateway (thesis 3, 3.1, 3.5): no I/O, no event loop, NumPy only.
+
+The gateway runs one control thread per manipulator every 3 ms (thesis 3.5).
+What that thread decides, and can be tested without a device, lives here:
+
+* :mod:`.checks`: :class:`~.checks.SetpointGuard`, the last check of every
+  joint setpoint before it goes to the hardware (shape, finite, joint limits,
+  per-cycle velocity and acceleration), answering a :class:`~.checks.Rejection`
+  instead of raising.
+* :mod:`.states`: :class:`~.states.ArmStateMachine`, the CRTK operating state
+  (DISABLED, ENABLED, PAUSED, FAULT) of one arm, with homed and busy flags.
+* :mod:`.motion`: :class:`~.motion.JointMove`, the synchronized trapezoidal
+  move of ``move_jp``, and :class:`~.motion.StopProfile`, the controlled stop
+  (category 2) of ``pause`` and of a fault with power still on.
+"""

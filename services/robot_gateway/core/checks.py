@@ -1,0 +1,240 @@
+"""The last check of a joint setpoint before it goes to the hardware (thesis 3.1, 3.5).
+
+Every manipulator has its own control thread that sends new joint angles every
+3 ms (thesis 3.5). Whatever produced a setpoint (a ``servo_jp`` from a client,
+a sample of a :class:`~services.robot_gateway.core.motion.JointMove`, the
+teleoperation mapping), :class:`SetpointGuard` judges it against the joint
+limits and against the two previous setpoints, and answers ``None`` (send it) or
+a :class:`Rejection` (do not send it, and say why). It never raises for a bad
+setpoint: the control loop turns a rejection into an event at its edge
+(CONVENTIONS.md, hot loops return status codes).
+
+Choices the thesis and the issue leave open:
+
+* The guard judges the *discrete* motion it is about to command: the velocity
+  of one cycle ``(q - q_prev) / dt`` and the acceleration
+  ``((q - q_prev) / dt - v_prev) / dt``, where ``v_prev`` is the velocity of the
+  previous cycle as the caller commanded it (normally
+  ``(q_prev - q_prevprev) / dt``). These are what the drives see, whatever
+  continuous profile the samples came from. The profiles of
+  :mod:`~services.robot_gateway.core.motion` are built so that their samples
+  pass without any slack (see there); ``tolerance`` only absorbs floating-point
+  rounding, relative to the limit: a value is accepted up to
+  ``limit * (1 + tolerance)``.
+* Joint limits are hard: no tolerance. A target exactly on a limit passes.
+* Comparisons are written as "accept if within the limit", so that a NaN in
+  ``q_prev`` or ``v_prev`` (a caller's bug) rejects the setpoint instead of
+  slipping through every ``>`` test.
+* Joints are named ``j1 .. jn`` in the human reason (as the controllers and the
+  simulator name them) and by 0-based index in :attr:`Rejection.joint`.
+  Positions are written in rad; the guard does not know which joints are
+  prismatic.
+* When several joints violate a check, the first one (lowest index) is
+  reported: the reason stays short and the answer is deterministic.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import ArrayLike
+
+from shared.errors import InvalidInput
+from shared.kinematics.transforms import FloatArray
+
+__all__ = ["Rejection", "SetpointGuard"]
+
+
+@dataclass(frozen=True, slots=True)
+class Rejection:
+    """Why a setpoint (or a motion command) was not sent.
+
+    ``code`` is one of ``"shape"``, ``"not_finite"``, ``"joint_limit"``,
+    ``"velocity"``, ``"acceleration"``, ``"collision"``, ``"state"``;
+    ``reason`` is a sentence naming the joint and the numbers; ``field`` the
+    input at fault; ``joint`` the 0-based joint index when one joint is at fault.
+    """
+
+    code: str
+    reason: str
+    field: str = "position"
+    joint: int | None = None
+
+    def to_dict(self) -> dict[str, object]:
+        """The JSON body of a rejected command."""
+        return {"code": self.code, "reason": self.reason, "field": self.field, "joint": self.joint}
+
+
+def _fmt_pair(value: float, limit: float) -> tuple[str, str]:
+    """``value`` and ``limit`` with 3 significant digits, or more until they read differently."""
+    for digits in range(3, 18):
+        a, b = f"{value:.{digits}g}", f"{limit:.{digits}g}"
+        if a != b:
+            return a, b
+    return f"{value!r}", f"{limit!r}"
+
+
+def _vector(x: ArrayLike, n: int, name: str) -> FloatArray:
+    """A finite float vector of shape (n,) from trusted configuration, or InvalidInput."""
+    try:
+        arr = np.array(x, dtype=np.float64)
+    except (TypeError, ValueError) as exc:
+        raise InvalidInput(f"{name} must be {n} numbers, got {x!r}", field=name) from exc
+    if arr.shape != (n,):
+        raise InvalidInput(f"Expected {name} with shape ({n},), got {arr.shape}", field=name)
+    if not np.all(np.isfinite(arr)):
+        raise InvalidInput(f"{name} must be finite, got {arr.tolist()}", field=name)
+    return arr
+
+
+def _scalar(x: object, name: str) -> float:
+    try:
+        value = float(x)  # type: ignore[arg-type]
+    except (TypeError, ValueError) as exc:
+        raise InvalidInput(f"{name} must be a number, got {x!r}", field=name) from exc
+    if not math.isfinite(value):
+        raise InvalidInput(f"{name} must be finite, got {x!r}", field=name)
+    return value
+
+
+class SetpointGuard:
+    """Checks one new setpoint against the previous two (per-cycle velocity and acceleration).
+
+    limits : array, shape (n, 2)   lower and upper position limit per joint, rad
+    v_max  : array, shape (n,)     velocity limit per joint, rad/s, > 0
+    a_max  : array, shape (n,)     acceleration limit per joint, rad/s², > 0
+    dt     : float                 control period, s (0.003 for the gateway)
+    tolerance : float              relative slack on the velocity and acceleration limits, >= 0
+    """
+
+    __slots__ = ("_a_lim", "_v_lim", "a_max", "dt", "limits", "n", "tolerance", "v_max")
+
+    def __init__(
+        self, limits: ArrayLike, v_max: ArrayLike, a_max: ArrayLike, dt: float, *, tolerance: float = 1e-6
+    ) -> None:
+        try:
+            lim = np.array(limits, dtype=np.float64)
+        except (TypeError, ValueError) as exc:
+            raise InvalidInput(f"limits must be an (n, 2) array of numbers, got {limits!r}", field="limits") from exc
+        if lim.ndim != 2 or lim.shape[1] != 2 or lim.shape[0] < 1:
+            raise InvalidInput(f"Expected limits with shape (n, 2), got {lim.shape}", field="limits")
+        if not np.all(np.isfinite(lim)):
+            raise InvalidInput("limits must be finite", field="limits")
+        n = int(lim.shape[0])
+        for j in range(n):
+            if not lim[j, 0] <= lim[j, 1]:
+                raise InvalidInput(
+                    f"limits: j{j + 1} lower limit {lim[j, 0]:.6g} rad is above its upper limit {lim[j, 1]:.6g} rad",
+                    field="limits",
+                    joint=j,
+                )
+        v = _vector(v_max, n, "v_max")
+        a = _vector(a_max, n, "a_max")
+        if not np.all(v > 0.0):
+            raise InvalidInput(f"v_max must be positive, got {v.tolist()}", field="v_max")
+        if not np.all(a > 0.0):
+            raise InvalidInput(f"a_max must be positive, got {a.tolist()}", field="a_max")
+        dt_s = _scalar(dt, "dt")
+        if not dt_s > 0.0:
+            raise InvalidInput(f"dt must be a positive number of seconds, got {dt!r}", field="dt")
+        tol = _scalar(tolerance, "tolerance")
+        if not tol >= 0.0:
+            raise InvalidInput(f"tolerance must not be negative, got {tolerance!r}", field="tolerance")
+        for arr in (lim, v, a):
+            arr.setflags(write=False)
+        self.n: int = n
+        self.dt: float = dt_s
+        self.tolerance: float = tol
+        self.limits: FloatArray = lim
+        self.v_max: FloatArray = v
+        self.a_max: FloatArray = a
+        self._v_lim: FloatArray = v * (1.0 + self.tolerance)
+        self._a_lim: FloatArray = a * (1.0 + self.tolerance)
+
+    def check_static(self, q: ArrayLike) -> Rejection | None:
+        """Shape, finite and joint limits of ``q`` (a target of ``move_jp``); ``None`` if it passes."""
+        arr, rejection = self._as_positions(q)
+        if rejection is not None:
+            return rejection
+        assert arr is not None
+        return self._check_limits(arr)
+
+    def check(self, q: ArrayLike, q_prev: FloatArray, v_prev: FloatArray) -> Rejection | None:
+        """Judge the setpoint ``q`` that follows ``q_prev``, commanded one cycle earlier with velocity ``v_prev``.
+
+        q      : any object; a Rejection unless it is (n,) finite numbers
+        q_prev : array, shape (n,)   the previous setpoint, rad
+        v_prev : array, shape (n,)   the velocity of the previous cycle, rad/s
+                                     (``(q_prev - q_prevprev) / dt``; zeros at rest)
+
+        In this order: shape, finite, joint limits, velocity, acceleration; the
+        first failure is returned, ``None`` if all pass.
+        """
+        arr, rejection = self._as_positions(q)
+        if rejection is not None:
+            return rejection
+        assert arr is not None
+        rejection = self._check_limits(arr)
+        if rejection is not None:
+            return rejection
+        q_prev = np.asarray(q_prev, dtype=np.float64)
+        v_prev = np.asarray(v_prev, dtype=np.float64)
+        # A wrong q_prev / v_prev is the caller's bug, not a bad setpoint: raise, but never broadcast silently.
+        if q_prev.shape != (self.n,):
+            raise InvalidInput(f"Expected q_prev with shape ({self.n},), got {q_prev.shape}", field="q_prev")
+        if v_prev.shape != (self.n,):
+            raise InvalidInput(f"Expected v_prev with shape ({self.n},), got {v_prev.shape}", field="v_prev")
+        v = (arr - q_prev) / self.dt
+        bad = np.flatnonzero(~(np.abs(v) <= self._v_lim))
+        if bad.size:
+            j = int(bad[0])
+            value, limit = _fmt_pair(abs(float(v[j])), float(self.v_max[j]))
+            return Rejection(
+                "velocity",
+                f"j{j + 1} would move at {value} rad/s in one cycle, above its limit {limit} rad/s",
+                joint=j,
+            )
+        acc = (v - v_prev) / self.dt
+        bad = np.flatnonzero(~(np.abs(acc) <= self._a_lim))
+        if bad.size:
+            j = int(bad[0])
+            value, limit = _fmt_pair(abs(float(acc[j])), float(self.a_max[j]))
+            return Rejection(
+                "acceleration",
+                f"j{j + 1} would accelerate at {value} rad/s² in one cycle, above its limit {limit} rad/s²",
+                joint=j,
+            )
+        return None
+
+    def _as_positions(self, q: object) -> tuple[FloatArray | None, Rejection | None]:
+        try:
+            raw = np.asarray(q)
+        except Exception:  # any object may arrive from a client: the guard answers, it never raises
+            return None, Rejection("shape", f"expected {self.n} joint positions, got {type(q).__name__}")
+        if raw.dtype.kind not in "iuf":
+            return None, Rejection(
+                "shape", f"expected {self.n} joint positions as real numbers, got {raw.dtype} values"
+            )
+        if raw.shape != (self.n,):
+            return None, Rejection("shape", f"expected {self.n} joint positions, got shape {raw.shape}")
+        arr = raw.astype(np.float64, copy=False)
+        bad = np.flatnonzero(~np.isfinite(arr))
+        if bad.size:
+            j = int(bad[0])
+            return None, Rejection("not_finite", f"j{j + 1} = {arr[j]} is not a finite number", joint=j)
+        return arr, None
+
+    def _check_limits(self, q: FloatArray) -> Rejection | None:
+        lo = self.limits[:, 0]
+        hi = self.limits[:, 1]
+        bad = np.flatnonzero(~((q >= lo) & (q <= hi)))
+        if not bad.size:
+            return None
+        j = int(bad[0])
+        if q[j] > hi[j]:
+            value, limit = _fmt_pair(float(q[j]), float(hi[j]))
+            return Rejection("joint_limit", f"j{j + 1} = {value} rad is above its upper limit {limit} rad", joint=j)
+        value, limit = _fmt_pair(float(q[j]), float(lo[j]))
+        return Rejection("joint_limit", f"j{j + 1} = {value} rad is below its lower limit {limit} rad", joint=j)

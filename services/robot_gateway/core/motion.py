@@ -1,0 +1,200 @@
+"""Joint-space motion profiles of the gateway: ``move_jp`` and the controlled stop (thesis 3.1, 3.5).
+
+The control thread of a manipulator samples one of these profiles every cycle
+(3 ms, thesis 3.5) and sends the sample through the
+:class:`~services.robot_gateway.core.checks.SetpointGuard`.
+
+:class:`JointMove` goes from rest at ``q0`` to rest at ``q1`` in the least time
+the per-joint limits allow, every joint starting and ending together.
+:class:`StopProfile` brings a moving arm to rest with power on (a category 2
+stop, IEC 60204-1), every joint ending together.
+
+Choices the thesis and the issue leave open, and why:
+
+* Duration of a move. Each joint alone needs the time-optimal trapezoid (or
+  triangle) time ``T_i = D/v + v/a`` if ``D >= v²/a``, else ``2 sqrt(D/a)``,
+  for its distance ``D``. The move lasts ``T = max T_i``: the slowest joint
+  moves time-optimally, and nothing shorter satisfies its limits.
+* How the other joints are scaled. Each runs the profile of duration ``T`` with
+  the *least acceleration* its velocity limit allows: a triangle with peak
+  velocity ``2D/T`` if that is within ``v_max``, else a trapezoid cruising at
+  ``v_max``. Of the many profiles that fit in ``T``, this one loads the
+  mechanism least; for the slowest joint it is its time-optimal profile.
+* Controlled stop. All joints keep their velocity ratios and decelerate
+  uniformly, ``v_i(t) = v_i (1 - t/T)`` with ``T = max |v_i| / a_i``: the joint
+  that needs the longest braking time brakes at its ``a_max``, the others
+  less. Keeping the ratios keeps the arm moving along the direction it had
+  (a path-maintaining stop), so an instrument in a trocar is not swung
+  sideways while it stops. The price: a joint other than the limiting one
+  travels ``|v_i| T / 2``, more than its own shortest braking distance
+  ``v_i² / (2 a_i)``; the limiting joint travels exactly its shortest one.
+  The profile knows no joint limits: the caller checks ``q_final``.
+* No planning margin on ``v_max`` or ``a_max``. Sampled every ``dt``, the
+  discrete velocity ``(q_k - q_{k-1}) / dt`` is the mean of the continuous
+  velocity over the cycle, and the discrete acceleration
+  ``(q_k - 2 q_{k-1} + q_{k-2}) / dt²`` is a weighted mean (triangular weights
+  of sum 1) of the continuous acceleration over two cycles. Both profiles have
+  a continuous velocity and a piecewise constant acceleration, so both discrete
+  values stay within the continuous bounds, including the first step from rest
+  and the last into rest (where the discrete acceleration is half the
+  continuous one), whatever the phase of the samples. The same holds for
+  ``((q_k - q_{k-1}) / dt - v(t_{k-1})) / dt`` with the profile's own velocity
+  ``v``. The samples therefore pass the guard with only floating-point slack.
+* Exact endpoints. ``sample(0)`` returns ``q0`` and ``sample(duration)`` and
+  later return ``q1`` bit for bit; the deceleration phase is computed from
+  ``q1`` so that the last samples approach it without a rounding step, and
+  every sample is clipped to the segment between ``q0`` and ``q1`` so that
+  rounding never pushes a joint past a target that lies on its limit.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numpy.typing import ArrayLike
+
+from shared.errors import InvalidInput
+from shared.kinematics.transforms import FloatArray
+
+__all__ = ["JointMove", "StopProfile"]
+
+
+def _vector(x: ArrayLike, name: str, n: int | None = None) -> FloatArray:
+    try:
+        arr = np.array(x, dtype=np.float64)
+    except (TypeError, ValueError) as exc:
+        raise InvalidInput(f"{name} must be an array of numbers, got {x!r}", field=name) from exc
+    if arr.ndim != 1 or (n is not None and arr.shape[0] != n):
+        expected = "(n,)" if n is None else f"({n},)"
+        raise InvalidInput(f"Expected {name} with shape {expected}, got {arr.shape}", field=name)
+    if not np.all(np.isfinite(arr)):
+        raise InvalidInput(f"{name} must be finite, got {arr.tolist()}", field=name)
+    return arr
+
+
+def _positive(x: ArrayLike, name: str, n: int) -> FloatArray:
+    arr = _vector(x, name, n)
+    if not np.all(arr > 0.0):
+        raise InvalidInput(f"{name} must be positive, got {arr.tolist()}", field=name)
+    return arr
+
+
+def _time(t: float) -> float:
+    value = float(t)
+    if math.isnan(value):
+        raise InvalidInput("t must be a number of seconds, got nan", field="t")
+    return value
+
+
+class JointMove:
+    """Time-optimal synchronized trapezoidal move from rest at ``q0`` to rest at ``q1``.
+
+    q0, q1 : array, shape (n,)   start and target positions, rad
+    v_max  : array, shape (n,)   velocity limit per joint, rad/s, > 0
+    a_max  : array, shape (n,)   acceleration limit per joint, rad/s², > 0
+
+    Every joint starts and ends together (the slowest joint sets the duration;
+    the others are scaled, see the module docstring). ``duration`` is 0 for a
+    move of zero length.
+    """
+
+    __slots__ = ("_acc", "_lo", "_sign", "_t_acc", "_up", "_v_peak", "duration", "q0", "q1")
+
+    def __init__(self, q0: ArrayLike, q1: ArrayLike, v_max: ArrayLike, a_max: ArrayLike) -> None:
+        start = _vector(q0, "q0")
+        n = start.shape[0]
+        target = _vector(q1, "q1", n)
+        v = _positive(v_max, "v_max", n)
+        a = _positive(a_max, "a_max", n)
+        delta = target - start
+        dist = np.abs(delta)
+        # per joint alone: triangle if it never reaches v_max (D <= v²/a), else trapezoid
+        t_joint = np.where(dist <= v * v / a, 2.0 * np.sqrt(dist / a), dist / v + v / a)
+        T = float(np.max(t_joint))
+        self.q0: FloatArray = start
+        self.q1: FloatArray = target
+        self.duration: float = T
+        self._sign: FloatArray = np.sign(delta)
+        self._lo: FloatArray = np.minimum(start, target)
+        self._up: FloatArray = np.maximum(start, target)
+        if T > 0.0:
+            v_tri = 2.0 * dist / T
+            triangle = v_tri <= v
+            v_peak = np.where(triangle, v_tri, v)
+            # trapezoid at v_max lasting T: D = v (T - t_acc)
+            t_acc = np.where(triangle, 0.5 * T, T - dist / v)
+            acc = np.where(t_acc > 0.0, v_peak / np.where(t_acc > 0.0, t_acc, 1.0), 0.0)
+        else:
+            v_peak = t_acc = acc = np.zeros(n)
+        self._v_peak: FloatArray = v_peak
+        self._t_acc: FloatArray = t_acc
+        self._acc: FloatArray = acc
+        for arr in (self.q0, self.q1):
+            arr.setflags(write=False)
+
+    def sample(self, t: float) -> tuple[FloatArray, FloatArray]:
+        """``(q, v)`` at ``t`` seconds from the start, ``t`` clamped to ``[0, duration]``; new arrays."""
+        T = self.duration
+        t = _time(t)
+        if t <= 0.0 or T <= 0.0:
+            if T <= 0.0:
+                return self.q1.copy(), np.zeros_like(self.q1)
+            return self.q0.copy(), np.zeros_like(self.q0)
+        if t >= T:
+            return self.q1.copy(), np.zeros_like(self.q1)
+        a, ta, vp, sign = self._acc, self._t_acc, self._v_peak, self._sign
+        rest = T - t
+        accelerating = t < ta
+        decelerating = rest < ta
+        s_cruise = 0.5 * a * ta * ta + vp * (t - ta)
+        q = np.where(
+            decelerating,
+            self.q1 - sign * (0.5 * a * rest * rest),
+            self.q0 + sign * np.where(accelerating, 0.5 * a * t * t, s_cruise),
+        )
+        v = sign * np.where(accelerating, a * t, np.where(decelerating, a * rest, vp))
+        return np.clip(q, self._lo, self._up), v
+
+
+class StopProfile:
+    """Controlled stop (category 2) from ``(q, v)``: every joint decelerates to rest, all ending together.
+
+    q     : array, shape (n,)   position when the stop begins, rad
+    v     : array, shape (n,)   velocity when the stop begins, rad/s
+    a_max : array, shape (n,)   acceleration limit per joint, rad/s², > 0
+
+    ``duration = max |v_i| / a_max_i``: the joint that needs longest brakes at
+    its ``a_max``, the others with the deceleration that ends them at the same
+    time (velocity ratios kept, see the module docstring).
+    ``q_final = q + v * duration / 2`` is where the arm comes to rest.
+    """
+
+    __slots__ = ("_v0", "duration", "q0", "q_final")
+
+    def __init__(self, q: ArrayLike, v: ArrayLike, a_max: ArrayLike) -> None:
+        start = _vector(q, "q")
+        n = start.shape[0]
+        vel = _vector(v, "v", n)
+        a = _positive(a_max, "a_max", n)
+        T = float(np.max(np.abs(vel) / a))
+        self.q0: FloatArray = start
+        self._v0: FloatArray = vel
+        self.duration: float = T
+        self.q_final: FloatArray = start + 0.5 * T * vel
+        for arr in (self.q0, self._v0, self.q_final):
+            arr.setflags(write=False)
+
+    def sample(self, t: float) -> tuple[FloatArray, FloatArray]:
+        """``(q, v)`` at ``t`` seconds into the stop, ``t`` clamped to ``[0, duration]``; new arrays."""
+        T = self.duration
+        t = _time(t)
+        if T <= 0.0 or t >= T:
+            return self.q_final.copy(), np.zeros_like(self.q_final)
+        if t <= 0.0:
+            return self.q0.copy(), self._v0.copy()
+        rest = T - t
+        # from the end, so the last samples reach q_final without a rounding step
+        q = self.q_final - self._v0 * (0.5 * rest * rest / T)
+        v = self._v0 * (rest / T)
+        return q, v
