@@ -38,6 +38,7 @@ class ServiceSpec:
 SERVICES: tuple[ServiceSpec, ...] = (
     # The simulated cell first: controllers listen before anything tries to reach them.
     ServiceSpec("device_sim", "services.device_sim"),
+    ServiceSpec("robot_gateway", "services.robot_gateway"),
     ServiceSpec("frontend", "services.frontend"),
     ServiceSpec("skill_learning", "services.skill_learning"),
 )

@@ -16,6 +16,10 @@ class FrontendSettings(ServiceSettings):
     frontend_port: int = Field(default=8080, ge=0, le=65535)
     frontend_web_dir: Path = Field(default=WEB_DIR, description="static files of the browser UI")
     frontend_upstreams: dict[str, str] = Field(
-        default={"skill_learning": "http://127.0.0.1:8084", "device_sim": "http://127.0.0.1:8090"},
+        default={
+            "robot_gateway": "http://127.0.0.1:8082",
+            "skill_learning": "http://127.0.0.1:8084",
+            "device_sim": "http://127.0.0.1:8090",
+        },
         description="service name -> base URL; /api/<name>/<path> is forwarded to <base>/api/<path>",
     )

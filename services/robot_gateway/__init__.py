@@ -1,4 +1,16 @@
-"""Robot gateway: the hardware abstraction service (CRTK API, motion safety).
+"""Robot gateway: the hardware abstraction service (CRTK API, motion safety; thesis 3.1, 3.2, 3.5).
 
-Not implemented yet; see ARCHITECTURE.md for its role.
+It loads the cell configuration and drives every manipulator through its
+adapter (:mod:`.adapters`): one control task per arm sends the newest
+setpoint every 3 ms and reads the feedback (:mod:`.arm`), each setpoint
+checked before it leaves (finite, joint limits, per-cycle velocity and
+acceleration, :mod:`.core.checks`; the whole-cell collision check of thesis
+3.2). Arms have the CRTK operating states (:mod:`.core.states`) and commands
+(enable, disable, pause, resume, home, reset, hold, servo_jp, move_jp);
+:mod:`.gateway` holds the cell together (foot switches, emergency stop,
+publishing on NATS), :mod:`.api` is the REST and websocket API and
+:mod:`.main` the app and its lifespan.
+
+Not here yet: servo_cp / move_cp (trocar kinematics and IK), the instrument
+drives and jaw, measured_cp and measured_cf (forces, tare).
 """

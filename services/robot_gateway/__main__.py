@@ -1,0 +1,3 @@
+from services.robot_gateway.main import main
+
+main()

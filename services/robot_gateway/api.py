@@ -1,0 +1,193 @@
+"""REST and websocket API of the robot gateway (CRTK commands and states, thesis 3.4.1).
+
+Routes are thin: they validate the body, call the arm's command and map the
+error tree through :mod:`services.http` (404 unknown arm, 409 not allowed in
+the current state, 422 a setpoint that fails a check, with the rejection's
+``code``, ``message``, ``field`` and ``joint``; 503 a controller that does not
+answer). Every command answers with the arm's state after it.
+
+``/ws/state`` pushes the whole gateway state at ``robot_gateway_ws_rate``
+messages per second: enough for a browser, far below the control rate. The
+full-rate stream is on NATS. A client disconnecting only ends its push loop;
+it commands nothing, so it can never leave an arm moving.
+"""
+
+from __future__ import annotations
+
+import asyncio
+from enum import StrEnum
+from typing import Annotated, Any
+
+from fastapi import APIRouter, Depends, Request, WebSocket, WebSocketDisconnect
+from pydantic import BaseModel, ConfigDict, Field
+
+from services.robot_gateway.arm import ArmRuntime
+from services.robot_gateway.gateway import Gateway
+
+router = APIRouter(prefix="/api", tags=["robot gateway"])
+ws_router = APIRouter()
+
+
+def get_gateway(request: Request) -> Gateway:
+    gateway: Gateway = request.app.state.gateway
+    return gateway
+
+
+GatewayDep = Annotated[Gateway, Depends(get_gateway)]
+
+
+class JointCommand(BaseModel):
+    """A joint-space setpoint or target."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    position: list[float] = Field(min_length=1, description="joint positions, rad (m for a prismatic joint)")
+
+
+class CollisionSetting(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+
+    enabled: bool = Field(description="check every new setpoint against the whole-cell collision model")
+
+
+class RejectionPublic(BaseModel):
+    code: str
+    reason: str
+    field: str
+    joint: int | None = None
+
+
+class ArmCounters(BaseModel):
+    ticks: int
+    late_ticks: int
+    writes: int
+    write_errors: int
+
+
+class ArmPublic(BaseModel):
+    """State of one arm: CRTK operating state, joints and the newest rejection."""
+
+    arm: str
+    state: str = Field(description="DISABLED, ENABLED, PAUSED or FAULT")
+    is_homed: bool
+    is_busy: bool
+    fault: str | None = Field(description="why the arm is in FAULT, latched until reset")
+    source: str = Field(description="where the setpoint comes from: hold, stream, move or stop")
+    joint_names: list[str]
+    measured_js: list[float] = Field(description="joint positions the controller reported, rad")
+    setpoint_js: list[float] = Field(description="joint setpoint of the newest cycle, rad")
+    lifecycle: str = Field(description="lifecycle of the controller interface")
+    reading_status: str = Field(description="status of the newest controller reading")
+    last_rejection: RejectionPublic | None
+    counters: ArmCounters
+
+
+class ArmList(BaseModel):
+    data: list[ArmPublic]
+    count: int
+
+
+class SwitchesPublic(BaseModel):
+    states: dict[str, bool] = Field(description="foot switch name -> pressed")
+    status: str = Field(description="status of the switch box reading (NOT_PRESENT in simulation only)")
+    emergency_stop: bool
+
+
+class Command(StrEnum):
+    enable = "enable"
+    disable = "disable"
+    pause = "pause"
+    resume = "resume"
+    home = "home"
+    reset = "reset"
+    hold = "hold"
+
+
+def _public(rt: ArmRuntime) -> dict[str, Any]:
+    return rt.status()
+
+
+@router.get("/arms", response_model=ArmList, summary="State of every arm")
+async def list_arms(gateway: GatewayDep) -> dict[str, Any]:
+    data = [_public(rt) for rt in gateway.arms.values()]
+    return {"data": data, "count": len(data)}
+
+
+@router.get("/arms/{arm}", response_model=ArmPublic, summary="State of one arm")
+async def get_arm(arm: str, gateway: GatewayDep) -> dict[str, Any]:
+    return _public(gateway.arm(arm))
+
+
+@router.post(
+    "/arms/{arm}/servo_jp",
+    response_model=ArmPublic,
+    summary="Newest setpoint of a joint stream (CRTK servo_jp)",
+    description="Must be reachable from the current setpoint in one control cycle; a stream older than "
+    "the stream timeout holds position. 409 unless ENABLED and homed, 422 when a check fails.",
+)
+async def servo_jp(arm: str, body: JointCommand, gateway: GatewayDep) -> dict[str, Any]:
+    rt = gateway.arm(arm)
+    await rt.servo_jp(body.position)
+    return _public(rt)
+
+
+@router.post(
+    "/arms/{arm}/move_jp",
+    response_model=ArmPublic,
+    summary="Move to a joint target (CRTK move_jp)",
+    description="A synchronized move from rest; the target and the path are collision checked first. "
+    "409 unless ENABLED, homed and at rest, 422 when a check fails.",
+)
+async def move_jp(arm: str, body: JointCommand, gateway: GatewayDep) -> dict[str, Any]:
+    rt = gateway.arm(arm)
+    await rt.move_jp(body.position)
+    return _public(rt)
+
+
+@router.post(
+    "/arms/{arm}/{command}",
+    response_model=ArmPublic,
+    summary="CRTK state command: enable, disable, pause, resume, home, reset, hold",
+)
+async def state_command(arm: str, command: Command, gateway: GatewayDep) -> dict[str, Any]:
+    rt = gateway.arm(arm)
+    await getattr(rt, command.value)()
+    return _public(rt)
+
+
+@router.post("/stop", response_model=ArmList, summary="Controlled stop of every arm")
+async def stop_all(gateway: GatewayDep) -> dict[str, Any]:
+    gateway.stop_all("stop requested through the API")
+    data = [_public(rt) for rt in gateway.arms.values()]
+    return {"data": data, "count": len(data)}
+
+
+@router.get("/switches", response_model=SwitchesPublic, summary="Foot switch states")
+async def switches(gateway: GatewayDep) -> dict[str, Any]:
+    return gateway.switch_status_dict()
+
+
+@router.get("/collision", response_model=CollisionSetting, summary="Whether setpoints are collision checked")
+async def get_collision(gateway: GatewayDep) -> dict[str, Any]:
+    return {"enabled": gateway.collision_enabled}
+
+
+@router.put("/collision", response_model=CollisionSetting, summary="Switch the collision check on or off")
+async def put_collision(body: CollisionSetting, gateway: GatewayDep) -> dict[str, Any]:
+    gateway.collision_enabled = body.enabled
+    return {"enabled": gateway.collision_enabled}
+
+
+@ws_router.websocket("/ws/state")
+async def state_stream(websocket: WebSocket) -> None:
+    """The gateway state (as ``GET /api/arms`` plus switches) at ``robot_gateway_ws_rate`` per second."""
+    gateway: Gateway = websocket.app.state.gateway
+    interval = 1.0 / gateway.settings.robot_gateway_ws_rate
+    await websocket.accept()
+    try:
+        while True:
+            await websocket.send_json(gateway.status())
+            await asyncio.sleep(interval)
+    except (WebSocketDisconnect, OSError):
+        # uvicorn raises ClientDisconnected (an OSError) when sending to a client that left.
+        return

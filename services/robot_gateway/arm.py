@@ -1,0 +1,652 @@
+"""One manipulator at run time: its control task, setpoint sources and CRTK commands (thesis 3.1.2, 3.5).
+
+"Every robot is controlled by a dedicated thread" that sends new joint angles
+every 3 ms (thesis 3.1.2, 3.5). Here the thread is an asyncio task per arm,
+:meth:`ArmRuntime.run`, ticking on absolute deadlines of the event loop's
+clock. Each tick reads the newest controller feedback from the adapter, takes
+the next setpoint from the current *source*, passes it through the
+:class:`~services.robot_gateway.core.checks.SetpointGuard` (finite, joint
+limits, per-cycle velocity and acceleration) and, when collision checking is
+on, the whole-cell collision check, and writes it.
+
+Sources of the setpoint:
+
+* ``hold``: the previous setpoint again.
+* ``stream`` (``servo_jp``): the newest setpoint a client sent; older than
+  ``stream_timeout`` it is stale and the arm holds.
+* ``move`` (``move_jp``, ``home``): a :class:`~services.robot_gateway.core.motion.JointMove`.
+* ``stop``: a :class:`~services.robot_gateway.core.motion.StopProfile` from the
+  current setpoint and velocity (a controlled stop), then ``hold``.
+
+Choices the thesis and the issue leave open, and why:
+
+* **Profiles advance one period per tick, not by wall time.** A move's clock is
+  ``ticks since the start * period``. After a stalled loop the motion resumes
+  where it was, later, instead of jumping ahead by the stall, so every written
+  step still passes the per-cycle velocity and acceleration checks.
+* **After a stall the grid restarts.** A tick more than one period late counts
+  in ``late_ticks`` and the next deadline is one period after it, so a stall
+  never causes a burst of catch-up writes. Each tick's lateness goes into a
+  ring allocated once (:meth:`ArmRuntime.lateness`) for the benchmarks.
+* **Dropping a source is a controlled stop.** A rejected setpoint is not
+  written; the source is replaced by a StopProfile from the previous setpoint
+  and its velocity, which at rest is a plain hold. Holding a moving arm by
+  repeating the setpoint would itself break the acceleration limit the guard
+  enforces. A stop profile is not collision checked: it is already the
+  fastest stop the limits allow, there is nothing safer to command.
+* **Collisions are judged against the other arms' newest setpoints** (what
+  the other controllers are about to do), so two arms moving towards each
+  other see each other one cycle ahead. Instrument joints are the home
+  posture's (straight instrument): this part of the gateway does not drive
+  the instruments yet.
+* **servo_jp is CRTK's direct servo.** Each setpoint must be reachable from
+  the current setpoint in one cycle within the velocity and acceleration
+  limits (a stream must be continuous); a client that streams slower than the
+  control period sends correspondingly small steps, or uses ``move_jp``. The
+  stream preempts a running move.
+* **move_jp starts from rest.** The core's JointMove starts at zero velocity,
+  so a move_jp while the setpoint still moves is refused (409); ``hold``
+  first. Before the move starts, its target and its path sampled every
+  ~20 ms are checked against the other arms' current setpoints. That check
+  runs on the event loop in chunks of about a millisecond with a yield after
+  each, so the ticks of every arm keep their deadlines (a worker thread would
+  hold the GIL for the interpreter's 5 ms switch interval at a time).
+* **pause / resume.** Pause stops the arm (controlled stop) and keeps
+  ``is_busy`` (CRTK: the motion is suspended); resume plans a new move from
+  where the arm stopped to the suspended move's target, with the same checks
+  as move_jp, then continues it. A stream is not resumed: its client sends
+  again.
+* **Faults.** While ENABLED or PAUSED a reading that reports FAULT,
+  DISCONNECTED or NOT_ACTIVE, or ``silent_cycles`` reads in a row without a
+  fresh reply, faults the arm: it stops writing at once (the controller then
+  stops on its own watchdog) and leaves the real-time mode in a task of its
+  own. ``reset`` clears the controller's alarm (configuring the interface
+  again if the connection was lost) and goes to DISABLED; it never moves.
+* **The setpoint of a DISABLED or FAULT arm is its measured position**, so the
+  collision checks of the other arms see where it stands, and ``enable``
+  starts holding exactly there.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import logging
+import time
+from collections.abc import Sequence
+from enum import StrEnum
+from typing import Any, Protocol
+
+import numpy as np
+from numpy.typing import ArrayLike
+
+from services.robot_gateway.adapters.base import Lifecycle, RobotInterface, Status
+from services.robot_gateway.core.checks import Rejection, SetpointGuard
+from services.robot_gateway.core.motion import JointMove, StopProfile
+from services.robot_gateway.core.states import ArmStateMachine
+from shared.cell import ArmConfig
+from shared.errors import AramisError, HardwareError, InvalidInput, StateConflict
+from shared.kinematics.transforms import FloatArray
+from shared.schemas.state import ArmState, OperatingState
+
+log = logging.getLogger("aramis.gateway.arm")
+
+#: Ticks whose lateness is kept (about 49 s at 3 ms).
+LATENESS_WINDOW = 1 << 14
+#: Spacing of the path samples a move_jp is collision checked at, s.
+PATH_CHECK_SPACING = 0.02
+#: A setpoint velocity below this (rad/s) counts as standing still.
+AT_REST = 1e-9
+
+_WRITING = (OperatingState.ENABLED, OperatingState.PAUSED)
+
+
+class Source(StrEnum):
+    HOLD = "hold"
+    STREAM = "stream"
+    MOVE = "move"
+    STOP = "stop"
+
+
+class SetpointRejected(InvalidInput):
+    """A command whose setpoint failed a check (422); the body carries the :class:`Rejection`."""
+
+    code = "setpoint_rejected"
+
+    def __init__(self, rejection: Rejection) -> None:
+        super().__init__(rejection.reason, field=rejection.field, joint=rejection.joint, reason=rejection.code)
+        self.rejection = rejection
+
+    def to_dict(self) -> dict[str, Any]:
+        body = super().to_dict()
+        # The rejection's own code (joint_limit, velocity, collision ...) is what a client acts on.
+        body["error"] = self.rejection.code
+        body["joint"] = self.rejection.joint
+        body["rejection"] = self.rejection.to_dict()
+        return body
+
+
+def refusal_error(rejection: Rejection) -> AramisError:
+    """The exception a command raises for ``rejection``: a state refusal is 409, a bad setpoint 422."""
+    if rejection.code == "state":
+        return StateConflict(rejection.reason, field=rejection.field)
+    return SetpointRejected(rejection)
+
+
+class CellLink(Protocol):
+    """What an arm needs from the rest of the cell (the :class:`~services.robot_gateway.gateway.Gateway`)."""
+
+    @property
+    def collision_enabled(self) -> bool: ...
+
+    @property
+    def estop_pressed(self) -> bool: ...
+
+    def collides(self, arm: str, q: FloatArray) -> Rejection | None: ...
+
+    async def path_collides(self, arm: str, path: Sequence[FloatArray]) -> Rejection | None: ...
+
+    def stop_all(self, reason: str, *, fault: bool = False) -> None: ...
+
+    def emit_joints(self, arm: str, stamp: float, setpoint: FloatArray, measured: FloatArray) -> None: ...
+
+    def emit_state(self, state: ArmState) -> None: ...
+
+
+class ArmRuntime:
+    """The control task and commands of one arm (see the module docstring)."""
+
+    def __init__(
+        self,
+        config: ArmConfig,
+        adapter: RobotInterface,
+        link: CellLink,
+        *,
+        period: float,
+        stream_timeout: float,
+        silent_cycles: int,
+        home: FloatArray | None,
+        instrument_joints: FloatArray | None,
+    ) -> None:
+        self.name = config.name
+        self.config = config
+        self.adapter = adapter
+        self.link = link
+        self.period = float(period)
+        self.stream_timeout = float(stream_timeout)
+        self.silent_cycles = int(silent_cycles)
+        self.home_target = None if home is None else np.asarray(home, dtype=np.float64).copy()
+        self.instrument_joints = None if instrument_joints is None else np.asarray(instrument_joints, dtype=np.float64)
+        self.v_max = np.asarray(config.max_joint_velocity, dtype=np.float64)
+        self.a_max = np.asarray(config.max_joint_acceleration, dtype=np.float64)
+        self.guard = SetpointGuard(config.robot.joint_limits, self.v_max, self.a_max, self.period)
+        self.sm = ArmStateMachine(self.name)
+        n = self.guard.n
+        self.measured: FloatArray = np.zeros(n)
+        self.q_set: FloatArray = np.zeros(n)
+        self.v_set: FloatArray = np.zeros(n)
+        self.source = Source.HOLD
+        self.last_rejection: Rejection | None = None
+        self.rejection_stamp = 0.0
+        self.reading_status = Status.NO_REPLY
+        self._stream_q: FloatArray | None = None
+        self._stream_stamp = 0.0
+        self._profile: JointMove | StopProfile | None = None
+        self._profile_t = 0.0
+        self._move_target: FloatArray | None = None
+        self._homing = False  # the running move is the homing move
+        self._resume_target: FloatArray | None = None  # target of a move suspended by pause
+        self._resume_homing = False
+        self._fault_after_stop: str | None = None
+        self._idle = asyncio.Event()  # set while the source is HOLD
+        self._idle.set()
+        self._published: tuple[object, ...] | None = None
+        self._leaving: asyncio.Task[None] | None = None
+        self._task: asyncio.Task[None] | None = None
+        self._command_lock = asyncio.Lock()
+        self.ticks = 0
+        self.late_ticks = 0
+        self.writes = 0
+        self.write_errors = 0
+        self._lateness = np.zeros(LATENESS_WINDOW)
+
+    # -- state ---------------------------------------------------------------------------
+
+    @property
+    def state(self) -> OperatingState:
+        return self.sm.state
+
+    @property
+    def moving(self) -> bool:
+        return bool(np.any(np.abs(self.v_set) > AT_REST)) or self.source in (Source.MOVE, Source.STOP)
+
+    def lateness(self) -> FloatArray:
+        """Lateness of the newest ticks (up to ``LATENESS_WINDOW``), s, oldest first."""
+        n = min(self.ticks, LATENESS_WINDOW)
+        idx = np.arange(self.ticks - n, self.ticks) % LATENESS_WINDOW
+        return self._lateness[idx].copy()
+
+    def status(self) -> dict[str, Any]:
+        """Everything the API shows about the arm (JSON-ready)."""
+        sm = self.sm
+        return {
+            "arm": self.name,
+            "state": sm.state.value,
+            "is_homed": sm.is_homed,
+            "is_busy": sm.is_busy,
+            "fault": sm.fault,
+            "source": self.source.value,
+            "joint_names": list(self.adapter.joint_names),
+            "measured_js": self.measured.tolist(),
+            "setpoint_js": self.q_set.tolist(),
+            "lifecycle": self.adapter.lifecycle.value,
+            "reading_status": self.reading_status.name,
+            "last_rejection": None if self.last_rejection is None else self.last_rejection.to_dict(),
+            "counters": {
+                "ticks": self.ticks,
+                "late_ticks": self.late_ticks,
+                "writes": self.writes,
+                "write_errors": self.write_errors,
+            },
+        }
+
+    # -- lifecycle -----------------------------------------------------------------------
+
+    async def configure(self) -> None:
+        """Connect to the controller (the arm stays DISABLED); a failure faults the arm, ``reset`` retries."""
+        try:
+            await self.adapter.configure()
+        except HardwareError as exc:
+            log.warning("%s: configure failed: %s", self.name, exc)
+            self.sm.to_fault(f"controller not reachable: {exc.message}")
+            return
+        self._track_measured()
+
+    def start(self) -> None:
+        self._task = asyncio.get_running_loop().create_task(self.run(), name=f"arm-{self.name}")
+
+    async def close(self) -> None:
+        """Controlled stop, leave the real-time mode, stop the task and shut the interface down."""
+        with contextlib.suppress(AramisError):
+            await self.disable()
+        if self._leaving is not None:
+            with contextlib.suppress(asyncio.CancelledError):
+                await self._leaving
+        if self._task is not None:
+            self._task.cancel()
+            with contextlib.suppress(asyncio.CancelledError):
+                await self._task
+            self._task = None
+        try:
+            await self.adapter.shutdown()
+        except AramisError as exc:
+            log.warning("%s: shutdown: %s", self.name, exc)
+
+    # -- the control task ----------------------------------------------------------------
+
+    async def run(self) -> None:
+        loop = asyncio.get_running_loop()
+        deadline = loop.time()
+        while True:
+            deadline += self.period
+            await asyncio.sleep(max(deadline - loop.time(), 0.0))
+            now = loop.time()
+            late = now - deadline
+            self._lateness[self.ticks % LATENESS_WINDOW] = late
+            self.ticks += 1
+            if late > self.period:
+                self.late_ticks += 1
+                deadline = now
+            try:
+                self.tick(now)
+            except Exception as exc:  # a bug must stop this arm, never the other arms' tasks
+                log.exception("%s: control tick failed", self.name)
+                self._fault(f"internal error in the control tick: {exc!r}")
+
+    def tick(self, now: float) -> None:
+        """One control cycle at loop time ``now`` (see the module docstring)."""
+        reading = self.adapter.read(now, self.period)
+        self.reading_status = reading.status
+        self.measured = reading.position.copy()
+        if self.sm.state in _WRITING:
+            why = self._feedback_fault(reading.status, reading.missed, reading.alarm)
+            if why is not None:
+                self._fault(why)
+        if self.sm.state in _WRITING:
+            self._step(now)
+        else:
+            self._track_measured()
+        self.link.emit_joints(self.name, time.time(), self.q_set, self.measured)
+        self._publish_state()
+
+    def _feedback_fault(self, status: Status, missed: int, alarm: str | None) -> str | None:
+        if status is Status.FAULT:
+            return f"controller fault: {alarm or 'alarm'}"
+        if status is Status.DISCONNECTED:
+            return "controller disconnected"
+        if status is Status.NOT_ACTIVE:
+            return "controller interface left the real-time mode"
+        if missed >= self.silent_cycles:
+            return f"controller silent for {missed} cycles"
+        return None
+
+    def _step(self, now: float) -> None:
+        q_next, done = self._next(now)
+        rejection = self.guard.check(q_next, self.q_set, self.v_set)
+        if rejection is None and self.source in (Source.STREAM, Source.MOVE) and self.link.collision_enabled:
+            if not np.array_equal(q_next, self.q_set):
+                rejection = self.link.collides(self.name, q_next)
+                if rejection is not None:
+                    self._reject(rejection)
+                    self.link.stop_all(f"{self.name}: {rejection.reason}")
+        elif rejection is not None:
+            self._reject(rejection)
+            self._controlled_stop()
+        if rejection is not None:
+            q_next, done = self._next(now)
+            if self.guard.check(q_next, self.q_set, self.v_set) is not None:
+                log.error("%s: the stop profile failed the guard; holding", self.name)
+                q_next, done = self.q_set, True
+        status = self.adapter.write(now, self.period, q_next)
+        if status is Status.OK:
+            self.writes += 1
+        else:
+            self.write_errors += 1
+        self.v_set = (q_next - self.q_set) / self.period
+        self.q_set = q_next
+        if done:
+            self._finish_source()
+
+    def _next(self, now: float) -> tuple[FloatArray, bool]:
+        """The next setpoint from the source, and whether the source ends with it."""
+        src = self.source
+        if src is Source.STREAM:
+            if self._stream_q is None or now - self._stream_stamp > self.stream_timeout:
+                self._controlled_stop()
+                return self._next(now)
+            return self._stream_q, False
+        if src in (Source.MOVE, Source.STOP):
+            profile = self._profile
+            assert profile is not None
+            self._profile_t += self.period
+            t = min(self._profile_t, profile.duration)
+            q, _ = profile.sample(t)
+            return np.asarray(q, dtype=np.float64), self._profile_t >= profile.duration
+        if np.any(np.abs(self.v_set) > self.a_max * self.period):
+            # Repeating the setpoint would decelerate beyond the limit in one cycle: brake instead.
+            self._controlled_stop()
+            return self._next(now)
+        return self.q_set, False
+
+    def _finish_source(self) -> None:
+        was = self.source
+        self._set_source(Source.HOLD)
+        self._profile = None
+        if was is Source.MOVE:
+            if self._homing:
+                self.sm.set_homed(True)
+            self._homing = False
+            self.sm.set_busy(False)
+        elif was is Source.STOP and self._fault_after_stop is not None:
+            self._fault(self._fault_after_stop)
+
+    def _set_source(self, source: Source) -> None:
+        self.source = source
+        if source is Source.HOLD:
+            self._idle.set()
+        else:
+            self._idle.clear()
+
+    def _controlled_stop(self) -> None:
+        """Replace the source by a stop from the current setpoint and velocity (a hold when at rest)."""
+        if self.source is Source.MOVE:
+            self._homing = False
+            if self.sm.state is OperatingState.ENABLED:
+                self.sm.set_busy(False)
+        self._stream_q = None
+        if np.any(np.abs(self.v_set) > AT_REST):
+            self._profile = StopProfile(self.q_set, self.v_set, self.a_max)
+            self._profile_t = 0.0
+            self._set_source(Source.STOP)
+        else:
+            self._profile = None
+            self._set_source(Source.HOLD)
+
+    def stop(self, *, fault: str | None = None) -> None:
+        """Controlled stop of whatever runs; with ``fault``, the arm goes to FAULT once it stands still.
+
+        A DISABLED or FAULT arm writes nothing and is left as it is.
+        """
+        if self._resume_target is not None:
+            self._resume_target = None
+            self.sm.set_busy(False)
+        if self.sm.state not in _WRITING:
+            return
+        if fault is not None:
+            self._fault_after_stop = fault
+        if self.source is not Source.STOP:
+            self._controlled_stop()
+        if fault is not None and self.source is Source.HOLD:
+            self._fault(fault)
+
+    def _reject(self, rejection: Rejection) -> None:
+        self.last_rejection = rejection
+        self.rejection_stamp = time.time()
+        log.warning("%s: setpoint rejected (%s): %s", self.name, rejection.code, rejection.reason)
+
+    def _fault(self, reason: str) -> None:
+        """FAULT now: stop writing, leave the real-time mode in a task of its own."""
+        log.error("%s: FAULT: %s", self.name, reason)
+        self.sm.to_fault(reason)
+        self._fault_after_stop = None
+        self._resume_target = None
+        self._homing = False
+        self._stream_q = None
+        self._profile = None
+        self._set_source(Source.HOLD)
+        self._track_measured()
+        if self.adapter.lifecycle is Lifecycle.ACTIVE and (self._leaving is None or self._leaving.done()):
+            self._leaving = asyncio.get_running_loop().create_task(self._leave(), name=f"arm-{self.name}-leave")
+
+    async def _leave(self) -> None:
+        try:
+            await self.adapter.deactivate()
+        except AramisError as exc:
+            log.warning("%s: leaving the real-time mode after the fault: %s", self.name, exc)
+
+    def _track_measured(self) -> None:
+        self.q_set = self.measured.copy()
+        self.v_set = np.zeros_like(self.q_set)
+
+    def _publish_state(self) -> None:
+        sm = self.sm
+        key = (sm.state, sm.is_homed, sm.is_busy, sm.fault)
+        if key != self._published:
+            self._published = key
+            self.link.emit_state(sm.snapshot(time.time()))
+
+    # -- commands ------------------------------------------------------------------------
+
+    async def enable(self) -> None:
+        """Enter the real-time mode and hold the measured position (DISABLED -> ENABLED)."""
+        async with self._command_lock:
+            if self.sm.state is OperatingState.ENABLED:
+                return
+            if self.sm.state is not OperatingState.DISABLED:
+                self.sm.enable()  # raises the StateConflict naming the state
+            if self.link.estop_pressed:
+                raise StateConflict(f"arm {self.name}: the emergency stop is pressed", field="state")
+            if self.adapter.lifecycle is Lifecycle.UNCONFIGURED:
+                await self.adapter.configure()
+            if self.adapter.lifecycle is not Lifecycle.ACTIVE:
+                await self.adapter.activate()
+            reading = self.adapter.read(asyncio.get_running_loop().time(), self.period)
+            self.measured = reading.position.copy()
+            self._track_measured()
+            self._fault_after_stop = None
+            self._set_source(Source.HOLD)
+            self.sm.enable()
+
+    async def disable(self) -> None:
+        """Controlled stop, then leave the real-time mode (-> DISABLED; FAULT stays FAULT)."""
+        async with self._command_lock:
+            self._resume_target = None
+            if self.sm.state in _WRITING:
+                self.stop()
+                await self._wait_idle()
+            self.sm.disable()
+            if self.adapter.lifecycle is Lifecycle.ACTIVE:
+                await self.adapter.deactivate()
+
+    async def pause(self) -> None:
+        """ENABLED -> PAUSED: controlled stop; a running move is suspended (``is_busy`` stays)."""
+        async with self._command_lock:
+            self.sm.pause()
+            target = None
+            if self.source is Source.MOVE and isinstance(self._profile, JointMove):
+                target, self._resume_homing = self._move_target, self._homing
+            busy = self.sm.is_busy
+            self._controlled_stop()
+            if target is not None and busy:
+                self.sm.set_busy(True)
+            else:
+                target = None
+            self._resume_target = target
+
+    async def resume(self) -> None:
+        """PAUSED -> ENABLED; a suspended move is planned again from where the arm stopped and continues."""
+        async with self._command_lock:
+            if self.sm.state is not OperatingState.PAUSED:
+                self.sm.resume()  # raises
+            target = self._resume_target
+            if target is None:
+                self.sm.resume()
+                return
+            await self._wait_idle()
+            move = await self._plan_move(target)
+            if self.sm.state is not OperatingState.PAUSED:
+                raise StateConflict(f"arm {self.name}: the state changed during the check", field="state")
+            self._resume_target = None
+            self.sm.resume()
+            self._start_move(move, target, homing=self._resume_homing)
+
+    async def home(self) -> None:
+        """Move to the home posture (needs ENABLED, not homed); sets ``is_homed`` when it arrives."""
+        async with self._command_lock:
+            if self.sm.state is not OperatingState.ENABLED:
+                raise StateConflict(
+                    f"arm {self.name}: cannot home in state {self.sm.state.value}; enable it first", field="state"
+                )
+            target = self.home_target if self.home_target is not None else self.measured.copy()
+            await self._refuse_if_moving()
+            rejection = self.guard.check_static(target)
+            if rejection is not None:
+                raise refusal_error(rejection)
+            move = await self._plan_move(target)
+            if self.sm.state is not OperatingState.ENABLED:
+                raise StateConflict(f"arm {self.name}: the state changed during the check", field="state")
+            self._start_move(move, target, homing=True)
+
+    async def reset(self) -> None:
+        """Clear the controller's alarm and the latched FAULT (-> DISABLED); never moves."""
+        async with self._command_lock:
+            if self.sm.state is not OperatingState.FAULT:
+                self.sm.reset()  # raises the StateConflict
+            if self.link.estop_pressed:
+                raise StateConflict(f"arm {self.name}: release the emergency stop first", field="state")
+            if self._leaving is not None:
+                with contextlib.suppress(asyncio.CancelledError):
+                    await self._leaving
+            if self.adapter.lifecycle is Lifecycle.UNCONFIGURED:
+                await self.adapter.configure()
+            await self.adapter.reset_fault()
+            self.sm.reset()
+
+    async def hold(self) -> None:
+        """Stop whatever runs (controlled stop) and hold; a no-op when nothing moves or the arm is off."""
+        self.stop()
+
+    async def servo_jp(self, q: ArrayLike) -> None:
+        """Make ``q`` the newest setpoint of the stream (checked against the current setpoint)."""
+        refusal = self.sm.motion_refusal()
+        if refusal is not None:
+            raise refusal_error(refusal)
+        rejection = self.guard.check(q, self.q_set, self.v_set)
+        if rejection is None and self.link.collision_enabled:
+            rejection = self.link.collides(self.name, np.asarray(q, dtype=np.float64))
+        if rejection is not None:
+            self._reject(rejection)
+            raise refusal_error(rejection)
+        if self.source is Source.MOVE:
+            self._homing = False
+            self.sm.set_busy(False)
+        self._stream_q = np.array(q, dtype=np.float64)
+        self._stream_stamp = asyncio.get_running_loop().time()
+        self._set_source(Source.STREAM)
+
+    async def move_jp(self, q: ArrayLike) -> None:
+        """Move to the joint target ``q`` (JointMove from rest); ``is_busy`` until it arrives."""
+        async with self._command_lock:
+            refusal = self.sm.motion_refusal()
+            if refusal is not None:
+                raise refusal_error(refusal)
+            rejection = self.guard.check_static(q)
+            if rejection is not None:
+                self._reject(rejection)
+                raise refusal_error(rejection)
+            await self._refuse_if_moving()
+            target = np.array(q, dtype=np.float64)
+            move = await self._plan_move(target)
+            refusal = self.sm.motion_refusal()
+            if refusal is not None:
+                raise refusal_error(refusal)
+            self._start_move(move, target, homing=False)
+
+    async def _refuse_if_moving(self) -> None:
+        """StateConflict while a move or a stop runs or a stream moves the arm; waits out a last step."""
+        for _ in range(10):
+            if self.source in (Source.MOVE, Source.STOP):
+                break
+            if not np.any(np.abs(self.v_set) > AT_REST):
+                return
+            if self.source is Source.STREAM:
+                break
+            # A profile's last step leaves a velocity that the next hold tick zeroes.
+            await asyncio.sleep(self.period)
+        raise StateConflict(f"arm {self.name}: a motion is running ({self.source.value}); hold first", field="state")
+
+    async def _plan_move(self, target: FloatArray) -> JointMove:
+        """The move from the current setpoint to ``target``, its target and path collision checked."""
+        q0 = self.q_set.copy()
+        move = JointMove(q0, target, self.v_max, self.a_max)
+        if self.link.collision_enabled:
+            rejection = self.link.collides(self.name, target)
+            if rejection is None:
+                times = np.arange(PATH_CHECK_SPACING, move.duration, PATH_CHECK_SPACING)
+                path = [np.asarray(move.sample(float(t))[0], dtype=np.float64) for t in times]
+                rejection = await self.link.path_collides(self.name, path)
+            if rejection is not None:
+                self._reject(rejection)
+                raise refusal_error(rejection)
+        if not np.array_equal(q0, self.q_set) or self.moving:
+            raise StateConflict(f"arm {self.name}: the arm moved during the check; try again", field="state")
+        return move
+
+    def _start_move(self, move: JointMove, target: FloatArray, *, homing: bool) -> None:
+        self._profile = move
+        self._profile_t = 0.0
+        self._move_target = target
+        self._homing = homing
+        self._stream_q = None
+        self.sm.set_busy(True)
+        self._set_source(Source.MOVE)
+
+    async def _wait_idle(self) -> None:
+        """Until the source is HOLD (the stop ended), or the arm left the writing states."""
+        deadline = asyncio.get_running_loop().time() + 30.0
+        while self.source is not Source.HOLD and self.sm.state in _WRITING:
+            remaining = deadline - asyncio.get_running_loop().time()
+            if remaining <= 0:
+                raise HardwareError(f"arm {self.name}: the controlled stop did not end", field="state")
+            with contextlib.suppress(TimeoutError):
+                await asyncio.wait_for(self._idle.wait(), min(remaining, 0.1))
