@@ -18,6 +18,7 @@ import subprocess
 import sys
 import threading
 import time
+import urllib.request
 from dataclasses import dataclass
 from pathlib import Path
 from types import FrameType
@@ -32,18 +33,22 @@ log = logging.getLogger("aramis.up")
 class ServiceSpec:
     name: str
     module: str
+    #: ``(env var of the port, default port, path)`` of an HTTP URL that answers once the
+    #: service is ready; the next service starts only then.
+    ready: tuple[str, int, str] | None = None
 
 
 #: The services ``aramis up`` starts, in order.
 SERVICES: tuple[ServiceSpec, ...] = (
-    # The simulated cell first: controllers listen before anything tries to reach them.
-    ServiceSpec("device_sim", "services.device_sim"),
+    # The simulated cell first, and ready: its controllers listen before the gateway dials them.
+    ServiceSpec("device_sim", "services.device_sim", ready=("ARAMIS_DEVICE_SIM_PORT", 8090, "/api/status")),
     ServiceSpec("robot_gateway", "services.robot_gateway"),
     ServiceSpec("frontend", "services.frontend"),
     ServiceSpec("skill_learning", "services.skill_learning"),
 )
 
 STOP_TIMEOUT = 10.0
+READY_TIMEOUT = 30.0
 
 
 class _Running:
@@ -65,6 +70,27 @@ def _start(spec: ServiceSpec, env: dict[str, str], log_dir: Path) -> _Running:
         )
     log.info("started %s (pid %d), log %s", spec.name, proc.pid, log_path)
     return _Running(spec, proc, log_path)
+
+
+def _wait_ready(r: _Running, ready: tuple[str, int, str], env: dict[str, str], stop: threading.Event) -> bool:
+    """Wait until the service answers its ready URL; False if it died or took longer than READY_TIMEOUT."""
+    var, default, path = ready
+    url = f"http://127.0.0.1:{env.get(var, default)}{path}"
+    deadline = time.monotonic() + READY_TIMEOUT
+    while not stop.is_set():
+        if r.proc.poll() is not None:
+            log.error("%s exited with code %s before it was ready; see %s", r.spec.name, r.proc.returncode, r.log_path)
+            return False
+        try:
+            with urllib.request.urlopen(url, timeout=1.0):
+                return True
+        except OSError:
+            pass
+        if time.monotonic() > deadline:
+            log.error("%s not ready after %.0f s (%s); see %s", r.spec.name, READY_TIMEOUT, url, r.log_path)
+            return False
+        stop.wait(0.1)
+    return False
 
 
 def _stop(running: list[_Running]) -> None:
@@ -110,7 +136,10 @@ def up(
         env["ARAMIS_CELL"] = settings.cell
         for spec in services:
             running.append(_start(spec, env, settings.log_dir))
-        while not stop.wait(0.2):
+            if spec.ready is not None and not _wait_ready(running[-1], spec.ready, env, stop):
+                code = 0 if stop.is_set() else 1  # Ctrl-C while waiting is a clean stop
+                break
+        while code == 0 and not stop.wait(0.2):
             dead = [r for r in running if r.proc.poll() is not None]
             if dead:
                 for r in dead:
