@@ -432,7 +432,8 @@ class CanAdapter:
                 self._node.send(frame)
             wait = self.reply_timeout if timeout is None else timeout
             try:
-                return await asyncio.wait_for(fut, wait)
+                async with asyncio.timeout(wait):
+                    return await fut
             except TimeoutError:
                 raise CommsTimeout(
                     f"{self.name}: no {what} from CAN node {self.node_id} within {wait:g} s",

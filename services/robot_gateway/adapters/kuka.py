@@ -179,7 +179,8 @@ class KukaRsiAdapter:
         self._session = True
         try:
             await self._command("RSI_ON")
-            await asyncio.wait_for(self._first.wait(), self.timeout)
+            async with asyncio.timeout(self.timeout):
+                await self._first.wait()
         except TimeoutError as exc:
             with contextlib.suppress(HardwareError):
                 await self._end_session()
@@ -282,7 +283,8 @@ class KukaRsiAdapter:
     async def _connect(self) -> None:
         await self._disconnect()
         try:
-            reader, writer = await asyncio.wait_for(asyncio.open_connection(*self._program), self.timeout)
+            async with asyncio.timeout(self.timeout):
+                reader, writer = await asyncio.open_connection(*self._program)
         except TimeoutError as exc:
             raise CommsTimeout(f"{self.name}: program server {self._program} did not answer") from exc
         except OSError as exc:
@@ -350,7 +352,8 @@ class KukaRsiAdapter:
             try:
                 writer.write((line + "\n").encode("ascii"))
                 await writer.drain()
-                reply = await asyncio.wait_for(self._replies.get(), self.timeout)
+                async with asyncio.timeout(self.timeout):
+                    reply = await self._replies.get()
             except TimeoutError as exc:
                 raise CommsTimeout(f"{self.name}: no reply to {line.split()[0]} within {self.timeout} s") from exc
             except (ConnectionError, OSError) as exc:

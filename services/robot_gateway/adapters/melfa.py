@@ -160,7 +160,8 @@ class MelfaAdapter:
             try:
                 self._writer.write(datalink.format_request(self.robot_no, self.slot, command, args))
                 await self._writer.drain()
-                line = await asyncio.wait_for(self._reader.readuntil(datalink.TERMINATOR), self.timeout)
+                async with asyncio.timeout(self.timeout):
+                    line = await self._reader.readuntil(datalink.TERMINATOR)
             except TimeoutError as exc:
                 raise _Link(f"no reply to {command} within {self.timeout} s") from exc
             except (asyncio.IncompleteReadError, ConnectionError, OSError) as exc:
@@ -208,9 +209,8 @@ class MelfaAdapter:
         if self._lifecycle is not Lifecycle.UNCONFIGURED:
             raise StateConflict(f"{self.name}: configure needs UNCONFIGURED, is {self._lifecycle}")
         try:
-            self._reader, self._writer = await asyncio.wait_for(
-                asyncio.open_connection(self.host, self.port), self.timeout
-            )
+            async with asyncio.timeout(self.timeout):
+                self._reader, self._writer = await asyncio.open_connection(self.host, self.port)
         except (TimeoutError, OSError) as exc:
             raise CommsTimeout(f"{self.name}: controller {self.host}:{self.port} not reachable: {exc!r}") from exc
         self._disconnected = False
@@ -300,7 +300,8 @@ class MelfaAdapter:
             self._end_tcount = self._tcount
             self._packet.command = mxt.MXT_CMD_MOVE
             with contextlib.suppress(TimeoutError):
-                await asyncio.wait_for(self._end_seen.wait(), min(self.timeout, 0.5))
+                async with asyncio.timeout(min(self.timeout, 0.5)):
+                    await self._end_seen.wait()
             self._end_seen = None
         self._close_udp()
 
@@ -312,7 +313,10 @@ class MelfaAdapter:
                 await task
 
     async def _poll_state(self) -> None:
-        while True:
+        # Python 3.11's wait_for could swallow a cancel that met a finished reply, and the
+        # poller then ran on while _stop_poller waited for it: the loop also ends once
+        # _stop_poller has let go of it, and the waits use asyncio.timeout.
+        while self._poller is asyncio.current_task():
             await asyncio.sleep(self.state_period)
             try:
                 reply = await self._request("STATE")
