@@ -3,8 +3,9 @@
 The four servos of the instrument adapter turn the roll, the wrist and the two
 fingers. This simulator answers the frames of :mod:`shared.wire.can_frames`:
 
-* every ``period`` (2 ms: 500 feedback frames per second, the order of the 1 ms
-  control cycle without doubling the bus and CPU load of the simulated cell) the
+* every ``period`` (4 ms: 250 feedback frames per second, about one per 3 ms
+  gateway cycle; every CAN frame costs the gateway's Python stack tens of
+  microseconds, and the four amplifiers already send 4880 a second) the
   wheels take one servo step and the feedback frame carries their positions;
 * the servo is :class:`services.device_sim.servo.JointServo`: a first-order
   command filter (``tau``, 10 ms), the velocity limit ``max_wheel_velocity`` and a
@@ -82,7 +83,7 @@ class InstrumentDrives(SimCanDevice):
         max_wheel_velocity: float,
         bus: CanBusConfig,
         *,
-        period: float = 0.002,
+        period: float = 0.004,
         tau: float = 0.01,
         max_acceleration: float = 500.0,
         watchdog: float = 0.1,

@@ -88,8 +88,8 @@ async def test_feedback_streams_and_follows_with_lag(rig: tuple[InstrumentDrives
     # 0.6 rad at 2 rad/s takes >= 0.3 s: the feedback on the way shows positions in between
     seen = [f[0] for f in probe.feedback[start:]]
     assert any(0.1 < r < 0.5 for r in seen)
-    # consecutive frames are one 2 ms cycle apart: a step never exceeds 2 rad/s * 2 ms (+ wire rounding)
-    assert max(np.abs(np.diff(seen))) <= 2.0 * 0.002 + 2 * cf.WHEEL_UNIT
+    # consecutive frames are one drive cycle apart: a step never exceeds 2 rad/s * period (+ wire rounding)
+    assert max(np.abs(np.diff(seen))) <= 2.0 * drives.period + 2 * cf.WHEEL_UNIT
     assert drives.wheels == pytest.approx(target, abs=1e-3)
 
 
