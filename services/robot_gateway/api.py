@@ -6,6 +6,13 @@ the current state, 422 a setpoint that fails a check, with the rejection's
 ``code``, ``message``, ``field`` and ``joint``; 503 a controller that does not
 answer). Every command answers with the arm's state after it.
 
+Cartesian commands (``servo_cp``, ``move_cp``) take the pose of the virtual
+instrument point V in frame ``"0"`` (:mod:`services.robot_gateway.commands`);
+``jaw`` sets the jaw target; ``POST /api/forces/tare`` resets force offsets
+(409 with the force while something touches the instrument). Their routes
+are declared before the generic ``/arms/{arm}/{command}`` route, which would
+otherwise answer them.
+
 ``/ws/state`` pushes the whole gateway state at ``robot_gateway_ws_rate``
 messages per second: enough for a browser, far below the control rate. The
 full-rate stream is on NATS. A client disconnecting only ends its push loop;
@@ -22,6 +29,7 @@ from fastapi import APIRouter, Depends, Request, WebSocket, WebSocketDisconnect
 from pydantic import BaseModel, ConfigDict, Field
 
 from services.robot_gateway.arm import ArmRuntime
+from services.robot_gateway.commands import CartesianCommand, JawCommand, TareCommand
 from services.robot_gateway.gateway import Gateway
 
 router = APIRouter(prefix="/api", tags=["robot gateway"])
@@ -62,6 +70,39 @@ class ArmCounters(BaseModel):
     late_ticks: int
     writes: int
     write_errors: int
+    stream_rejections: int = Field(default=0, description="streamed (NATS) commands refused")
+
+
+class InstrumentPublic(BaseModel):
+    joint_names: list[str] = Field(description="roll, wrist, yaw, jaw")
+    measured_js: list[float] = Field(description="instrument joints from the drive wheels, rad")
+    setpoint_js: list[float] = Field(description="instrument joint setpoint of the newest cycle, rad")
+    target_js: list[float] = Field(description="where the instrument joints head, rad")
+    drive: str | None = Field(description="lifecycle of the drive interface; null without drives")
+    drive_status: str
+    drive_fault: str | None
+    force_sensor: bool
+    tare: list[float] = Field(description="force offset in the gauge frame, N")
+
+
+class PosePublic(BaseModel):
+    frame: str
+    child: str
+    position: list[float]
+    orientation: list[float] = Field(description="unit quaternion (w, x, y, z)")
+
+
+class MeasuredCp(BaseModel):
+    tip: PosePublic = Field(description="virtual instrument point V (measured robot and instrument joints)")
+    flange: PosePublic
+
+
+class MeasuredCf(BaseModel):
+    force: list[float] = Field(description="newest force at the instrument in frame '0', N (offset taken off)")
+    frame: str
+    age: float = Field(description="s since the newest amplifier value arrived")
+    saturated: bool
+    tare: list[float]
 
 
 class ArmPublic(BaseModel):
@@ -80,6 +121,20 @@ class ArmPublic(BaseModel):
     reading_status: str = Field(description="status of the newest controller reading")
     last_rejection: RejectionPublic | None
     counters: ArmCounters
+    last_stream_rejection: str | None = None
+    instrument: InstrumentPublic | None = None
+    measured_cp: MeasuredCp | None = None
+    measured_cf: MeasuredCf | None = None
+
+
+class TareResult(BaseModel):
+    arm: str
+    tare: list[float] = Field(description="the new offset in the gauge frame, N")
+
+
+class TareList(BaseModel):
+    data: list[TareResult]
+    count: int
 
 
 class ArmList(BaseModel):
@@ -122,8 +177,9 @@ async def get_arm(arm: str, gateway: GatewayDep) -> dict[str, Any]:
     "/arms/{arm}/servo_jp",
     response_model=ArmPublic,
     summary="Newest setpoint of a joint stream (CRTK servo_jp)",
-    description="Must be reachable from the current setpoint in one control cycle; a stream older than "
-    "the stream timeout holds position. 409 unless ENABLED and homed, 422 when a check fails.",
+    description="The target of a tracking filter (velocity and acceleration limited); it must lie within "
+    "v_max * stream timeout of the current setpoint on every joint (else it is a jump: use move_jp). A stream "
+    "older than the stream timeout stops under control. 409 unless ENABLED and homed, 422 when a check fails.",
 )
 async def servo_jp(arm: str, body: JointCommand, gateway: GatewayDep) -> dict[str, Any]:
     rt = gateway.arm(arm)
@@ -142,6 +198,55 @@ async def move_jp(arm: str, body: JointCommand, gateway: GatewayDep) -> dict[str
     rt = gateway.arm(arm)
     await rt.move_jp(body.position)
     return _public(rt)
+
+
+@router.post(
+    "/arms/{arm}/servo_cp",
+    response_model=ArmPublic,
+    summary="Newest instrument pose of a Cartesian stream (CRTK servo_cp)",
+    description="Trocar and IK nearest the current setpoint, then the servo_jp way. 409 unless ENABLED and "
+    "homed or without an instrument, 422 naming the field (pose, pose.frame, jaw, position) otherwise.",
+)
+async def servo_cp(arm: str, body: CartesianCommand, gateway: GatewayDep) -> dict[str, Any]:
+    rt = gateway.arm(arm)
+    await rt.servo_cp(body.matrix(), jaw=body.jaw)
+    return _public(rt)
+
+
+@router.post(
+    "/arms/{arm}/move_cp",
+    response_model=ArmPublic,
+    summary="Move the instrument to a pose (CRTK move_cp)",
+    description="Trocar and IK nearest the current setpoint, then the move_jp way.",
+)
+async def move_cp(arm: str, body: CartesianCommand, gateway: GatewayDep) -> dict[str, Any]:
+    rt = gateway.arm(arm)
+    await rt.move_cp(body.matrix(), jaw=body.jaw)
+    return _public(rt)
+
+
+@router.post(
+    "/arms/{arm}/jaw",
+    response_model=ArmPublic,
+    summary="Jaw opening: an angle (rad) or open / closed",
+    description="Body {'angle': rad} or {'open': true|false} (to the upper / lower jaw limit).",
+)
+async def jaw(arm: str, body: JawCommand, gateway: GatewayDep) -> dict[str, Any]:
+    rt = gateway.arm(arm)
+    await rt.jaw(angle=body.angle, open=body.open)
+    return _public(rt)
+
+
+@router.post(
+    "/forces/tare",
+    response_model=TareList,
+    summary="Reset the force offset of one arm, or of every arm with a force sensor",
+    description="The mean of the last 50 ms of gauge readings; 409 with the force while it exceeds "
+    "robot_gateway_tare_max_force (something touches the instrument).",
+)
+async def tare(body: TareCommand, gateway: GatewayDep) -> dict[str, Any]:
+    data = gateway.tare(body.arm)
+    return {"data": data, "count": len(data)}
 
 
 @router.post(

@@ -36,14 +36,47 @@ Choices the thesis and the issue leave open, and why:
   fastest stop the limits allow, there is nothing safer to command.
 * **Collisions are judged against the other arms' newest setpoints** (what
   the other controllers are about to do), so two arms moving towards each
-  other see each other one cycle ahead. Instrument joints are the home
-  posture's (straight instrument): this part of the gateway does not drive
-  the instruments yet.
-* **servo_jp is CRTK's direct servo.** Each setpoint must be reachable from
-  the current setpoint in one cycle within the velocity and acceleration
-  limits (a stream must be continuous); a client that streams slower than the
-  control period sends correspondingly small steps, or uses ``move_jp``. The
-  stream preempts a running move.
+  other see each other one cycle ahead, with each arm's instrument joint
+  setpoint.
+* **servo_jp is tracked.** A client streams at its own rate (a teleoperation
+  loop, a NATS stream), far coarser than the 3 ms cycle, so a setpoint is not
+  written as it is: it becomes the *target* of a
+  :class:`~services.robot_gateway.core.motion.TrackingFilter`, which follows it
+  within the velocity and acceleration limits and brakes onto it in time; each
+  of its samples still goes through the guard and the collision check. A
+  target is checked statically (shape, finite, limits), against the
+  collision model, and refused if a joint is farther from the current
+  setpoint than ``v_max * stream_timeout``: that is a jump (``move_jp``), not
+  a stream. The stream preempts a running move; a stale stream (no target for
+  ``stream_timeout``) is a controlled stop, wherever the filter was heading.
+* **servo_cp / move_cp** take the pose of the virtual instrument point V in
+  frame 0, solve trocar and IK nearest the current setpoint (and the current
+  roll) and go the servo_jp / move_jp way with the robot joints; the
+  instrument joints become the target of the wheels (see
+  :mod:`services.robot_gateway.instrument`). A pose the chain cannot take is
+  422 naming ``pose`` (``jaw`` for a jaw outside its limits); an arm without an
+  instrument is 409. The solve (~0.9 ms on the development machine) runs on
+  the event loop in the command: a third of a control period, once per
+  streamed pose; a stream far above 100 Hz would want it in a worker.
+* **The instrument drives are fed whenever they are enabled**, also while the
+  arm does not write (during ``enable`` before the controller's real-time mode
+  runs, during ``disable`` until they are switched off): their watchdog
+  (100 ms) would otherwise latch a fault while the controller is being
+  switched. They then hold their setpoint.
+* **An instrument fault is a controlled stop, then FAULT.** The robot and its
+  controller are fine: stopping the arm under control and leaving the
+  real-time mode in order leaves the controller without an alarm of its own
+  (stopping the writes at once, as for a controller fault, would make the
+  controller's watchdog raise one).
+* **measured_cp every 2nd tick, measured_cf every tick.** The flange and
+  instrument FK cost ~160 us per arm on the development machine and building
+  and serializing one ArmPoseSample ~230 us in the publisher, so with four
+  arms a pose every 3 ms would take a third of a core: poses go out every
+  ``CP_DECIMATION`` = 2 ticks (167 Hz, still above any display or recording
+  need). The forces of each tick's amplifier values (~90 us) go out every
+  tick, rotated with the newest flange pose (at most one tick old: at 1 rad/s
+  the direction is off by 3 mrad). Everything is handed to the cell as
+  arrays; the messages are built by the publisher task, off the tick.
 * **move_jp starts from rest.** The core's JointMove starts at zero velocity,
   so a move_jp while the setpoint still moves is refused (409); ``hold``
   first. Before the move starts, its target and its path sampled every
@@ -82,11 +115,13 @@ from numpy.typing import ArrayLike
 
 from services.robot_gateway.adapters.base import Lifecycle, RobotInterface, Status
 from services.robot_gateway.core.checks import Rejection, SetpointGuard
-from services.robot_gateway.core.motion import JointMove, StopProfile
+from services.robot_gateway.core.motion import JointMove, StopProfile, TrackingFilter
 from services.robot_gateway.core.states import ArmStateMachine
+from services.robot_gateway.instrument import InstrumentChannel
 from shared.cell import ArmConfig
 from shared.errors import AramisError, HardwareError, InvalidInput, StateConflict
 from shared.kinematics.transforms import FloatArray
+from shared.schemas.geometry import Pose
 from shared.schemas.state import ArmState, OperatingState
 
 log = logging.getLogger("aramis.gateway.arm")
@@ -95,6 +130,8 @@ log = logging.getLogger("aramis.gateway.arm")
 LATENESS_WINDOW = 1 << 14
 #: Spacing of the path samples a move_jp is collision checked at, s.
 PATH_CHECK_SPACING = 0.02
+#: measured_cp is computed and published every this many ticks (see the module docstring).
+CP_DECIMATION = 2
 #: A setpoint velocity below this (rad/s) counts as standing still.
 AT_REST = 1e-9
 
@@ -148,7 +185,13 @@ class CellLink(Protocol):
 
     def stop_all(self, reason: str, *, fault: bool = False) -> None: ...
 
-    def emit_joints(self, arm: str, stamp: float, setpoint: FloatArray, measured: FloatArray) -> None: ...
+    def emit_joints(
+        self, arm: str, stamp: float, setpoint: FloatArray, measured: FloatArray, instrument: FloatArray | None = None
+    ) -> None: ...
+
+    def emit_pose(self, arm: str, stamp: float, T_0_V: FloatArray, T_0_F: FloatArray) -> None: ...
+
+    def emit_forces(self, arm: str, stamps: FloatArray, forces: FloatArray) -> None: ...
 
     def emit_state(self, state: ArmState) -> None: ...
 
@@ -167,6 +210,7 @@ class ArmRuntime:
         silent_cycles: int,
         home: FloatArray | None,
         instrument_joints: FloatArray | None,
+        channel: InstrumentChannel | None = None,
     ) -> None:
         self.name = config.name
         self.config = config
@@ -177,11 +221,18 @@ class ArmRuntime:
         self.silent_cycles = int(silent_cycles)
         self.home_target = None if home is None else np.asarray(home, dtype=np.float64).copy()
         self.instrument_joints = None if instrument_joints is None else np.asarray(instrument_joints, dtype=np.float64)
+        self.home_instrument = None if self.instrument_joints is None else self.instrument_joints.copy()
         self.v_max = np.asarray(config.max_joint_velocity, dtype=np.float64)
         self.a_max = np.asarray(config.max_joint_acceleration, dtype=np.float64)
         self.guard = SetpointGuard(config.robot.joint_limits, self.v_max, self.a_max, self.period)
         self.sm = ArmStateMachine(self.name)
+        self.channel = channel
         n = self.guard.n
+        self._tracker = TrackingFilter(np.zeros(n), self.v_max, self.a_max, self.period)
+        self.T_0_F: FloatArray | None = None
+        self.T_0_V: FloatArray | None = None
+        self.stream_rejections = 0
+        self.last_stream_rejection: str | None = None
         self.measured: FloatArray = np.zeros(n)
         self.q_set: FloatArray = np.zeros(n)
         self.v_set: FloatArray = np.zeros(n)
@@ -247,7 +298,32 @@ class ArmRuntime:
                 "late_ticks": self.late_ticks,
                 "writes": self.writes,
                 "write_errors": self.write_errors,
+                "stream_rejections": self.stream_rejections,
             },
+            "last_stream_rejection": self.last_stream_rejection,
+            "instrument": None if self.channel is None else self.channel.status_dict(),
+            "measured_cp": self._measured_cp(),
+            "measured_cf": self._measured_cf(),
+        }
+
+    def _measured_cp(self) -> dict[str, Any] | None:
+        if self.T_0_V is None or self.T_0_F is None:
+            return None
+        return {
+            "tip": Pose.from_matrix(self.T_0_V, frame="0", child=f"{self.name}/tip").model_dump(),
+            "flange": Pose.from_matrix(self.T_0_F, frame="0", child=f"{self.name}/flange").model_dump(),
+        }
+
+    def _measured_cf(self) -> dict[str, Any] | None:
+        ch = self.channel
+        if ch is None or ch.force_newest is None:
+            return None
+        return {
+            "force": ch.force_newest.tolist(),
+            "frame": "0",
+            "age": max(time.monotonic() - ch.force_stamp, 0.0),
+            "saturated": ch.saturated,
+            "tare": ch.tare.tolist(),
         }
 
     # -- lifecycle -----------------------------------------------------------------------
@@ -261,6 +337,12 @@ class ArmRuntime:
             self.sm.to_fault(f"controller not reachable: {exc.message}")
             return
         self._track_measured()
+        if self.channel is not None:
+            try:
+                await self.channel.configure()
+            except HardwareError as exc:
+                log.warning("%s: instrument configure failed: %s", self.name, exc)
+                self.sm.to_fault(f"instrument not reachable: {exc.message}")
 
     def start(self) -> None:
         self._task = asyncio.get_running_loop().create_task(self.run(), name=f"arm-{self.name}")
@@ -281,6 +363,8 @@ class ArmRuntime:
             await self.adapter.shutdown()
         except AramisError as exc:
             log.warning("%s: shutdown: %s", self.name, exc)
+        if self.channel is not None:
+            await self.channel.shutdown()
 
     # -- the control task ----------------------------------------------------------------
 
@@ -308,15 +392,43 @@ class ArmRuntime:
         reading = self.adapter.read(now, self.period)
         self.reading_status = reading.status
         self.measured = reading.position.copy()
-        if self.sm.state in _WRITING:
+        ch = self.channel
+        writing = self.sm.state in _WRITING
+        if writing:
             why = self._feedback_fault(reading.status, reading.missed, reading.alarm)
             if why is not None:
                 self._fault(why)
+                if ch is not None:
+                    ch.read(now, writing=False)
+            elif ch is not None:
+                why = ch.read(now, writing=True)
+                if why is not None and self._fault_after_stop is None:
+                    log.error("%s: %s: controlled stop, then FAULT", self.name, why)
+                    self.stop(fault=why)
+        elif ch is not None:
+            ch.read(now, writing=False)
+        stamp = time.time()
         if self.sm.state in _WRITING:
             self._step(now)
+            if ch is not None:
+                ch.step(now)
+                self.instrument_joints = ch.joints_set
         else:
             self._track_measured()
-        self.link.emit_joints(self.name, time.time(), self.q_set, self.measured)
+            if ch is not None and ch.drive_active:
+                ch.step(now)  # feed the drives' watchdog with the held setpoint
+        if ch is not None:
+            if self.T_0_F is None or self.ticks % CP_DECIMATION == 0:
+                self.T_0_F, self.T_0_V = ch.poses(self.measured)
+                self.link.emit_pose(self.name, stamp, self.T_0_V, self.T_0_F)
+            assert self.T_0_F is not None
+            forces = ch.forces(now, self.T_0_F)
+            if forces is not None:
+                # Amplifier stamps are monotonic; the bus carries Unix time.
+                self.link.emit_forces(self.name, forces[0] + (stamp - time.monotonic()), forces[1])
+            self.link.emit_joints(self.name, stamp, self.q_set, self.measured, ch.measured)
+        else:
+            self.link.emit_joints(self.name, stamp, self.q_set, self.measured)
         self._publish_state()
 
     def _feedback_fault(self, status: Status, missed: int, alarm: str | None) -> str | None:
@@ -364,7 +476,11 @@ class ArmRuntime:
             if self._stream_q is None or now - self._stream_stamp > self.stream_timeout:
                 self._controlled_stop()
                 return self._next(now)
-            return self._stream_q, False
+            # The filter continues from what was written, whatever happened since its last step.
+            self._tracker.q = self.q_set
+            self._tracker.v = self.v_set
+            q, _ = self._tracker.step(self._stream_q)
+            return q, False
         if src in (Source.MOVE, Source.STOP):
             profile = self._profile
             assert profile is not None
@@ -445,18 +561,32 @@ class ArmRuntime:
         self._profile = None
         self._set_source(Source.HOLD)
         self._track_measured()
-        if self.adapter.lifecycle is Lifecycle.ACTIVE and (self._leaving is None or self._leaving.done()):
+        drives_on = self.channel is not None and self.channel.drive_active
+        leave = self.adapter.lifecycle is Lifecycle.ACTIVE or drives_on
+        if leave and (self._leaving is None or self._leaving.done()):
             self._leaving = asyncio.get_running_loop().create_task(self._leave(), name=f"arm-{self.name}-leave")
 
     async def _leave(self) -> None:
         try:
-            await self.adapter.deactivate()
+            if self.adapter.lifecycle is Lifecycle.ACTIVE:
+                await self.adapter.deactivate()
         except AramisError as exc:
             log.warning("%s: leaving the real-time mode after the fault: %s", self.name, exc)
+        if self.channel is not None:
+            try:
+                await self.channel.deactivate()
+            except AramisError as exc:
+                log.warning("%s: disabling the instrument drives after the fault: %s", self.name, exc)
 
     def _track_measured(self) -> None:
         self.q_set = self.measured.copy()
         self.v_set = np.zeros_like(self.q_set)
+        if self.channel is not None:
+            if self.channel.drive_active:
+                self.channel.hold()
+            else:
+                self.channel.track_measured()
+            self.instrument_joints = self.channel.joints_set
 
     def _publish_state(self) -> None:
         sm = self.sm
@@ -478,8 +608,17 @@ class ArmRuntime:
                 raise StateConflict(f"arm {self.name}: the emergency stop is pressed", field="state")
             if self.adapter.lifecycle is Lifecycle.UNCONFIGURED:
                 await self.adapter.configure()
-            if self.adapter.lifecycle is not Lifecycle.ACTIVE:
-                await self.adapter.activate()
+            if self.channel is not None:
+                # First: the drives are fed from the moment they are enabled (see the tick), while the
+                # controller's real-time mode starts writing only once the arm is ENABLED.
+                await self.channel.activate()
+            try:
+                if self.adapter.lifecycle is not Lifecycle.ACTIVE:
+                    await self.adapter.activate()
+            except AramisError:
+                if self.channel is not None:
+                    await self.channel.deactivate()
+                raise
             reading = self.adapter.read(asyncio.get_running_loop().time(), self.period)
             self.measured = reading.position.copy()
             self._track_measured()
@@ -497,6 +636,8 @@ class ArmRuntime:
             self.sm.disable()
             if self.adapter.lifecycle is Lifecycle.ACTIVE:
                 await self.adapter.deactivate()
+            if self.channel is not None:
+                await self.channel.deactivate()
 
     async def pause(self) -> None:
         """ENABLED -> PAUSED: controlled stop; a running move is suspended (``is_busy`` stays)."""
@@ -546,6 +687,8 @@ class ArmRuntime:
             if self.sm.state is not OperatingState.ENABLED:
                 raise StateConflict(f"arm {self.name}: the state changed during the check", field="state")
             self._start_move(move, target, homing=True)
+            if self.channel is not None and self.home_instrument is not None:
+                self.channel.target = self.home_instrument.copy()
 
     async def reset(self) -> None:
         """Clear the controller's alarm and the latched FAULT (-> DISABLED); never moves."""
@@ -560,18 +703,23 @@ class ArmRuntime:
             if self.adapter.lifecycle is Lifecycle.UNCONFIGURED:
                 await self.adapter.configure()
             await self.adapter.reset_fault()
+            if self.channel is not None:
+                await self.channel.reset()
             self.sm.reset()
 
     async def hold(self) -> None:
         """Stop whatever runs (controlled stop) and hold; a no-op when nothing moves or the arm is off."""
         self.stop()
 
-    async def servo_jp(self, q: ArrayLike) -> None:
-        """Make ``q`` the newest setpoint of the stream (checked against the current setpoint)."""
+    async def servo_jp(self, q: ArrayLike, *, instrument: FloatArray | None = None) -> None:
+        """Make ``q`` the newest target of the tracked stream (see the module docstring).
+
+        instrument : (4,) roll, wrist, yaw, jaw the instrument heads for with it (servo_cp), rad
+        """
         refusal = self.sm.motion_refusal()
         if refusal is not None:
             raise refusal_error(refusal)
-        rejection = self.guard.check(q, self.q_set, self.v_set)
+        rejection = self.guard.check_stream(q, self.q_set, self.stream_timeout)
         if rejection is None and self.link.collision_enabled:
             rejection = self.link.collides(self.name, np.asarray(q, dtype=np.float64))
         if rejection is not None:
@@ -582,10 +730,48 @@ class ArmRuntime:
             self.sm.set_busy(False)
         self._stream_q = np.array(q, dtype=np.float64)
         self._stream_stamp = asyncio.get_running_loop().time()
+        if instrument is not None and self.channel is not None:
+            self.channel.target = np.array(instrument, dtype=np.float64)
         self._set_source(Source.STREAM)
 
-    async def move_jp(self, q: ArrayLike) -> None:
-        """Move to the joint target ``q`` (JointMove from rest); ``is_busy`` until it arrives."""
+    def _instrument(self, command: str) -> InstrumentChannel:
+        if self.channel is None:
+            raise StateConflict(f"arm {self.name} carries no instrument: {command} needs one", field="arm")
+        return self.channel
+
+    async def servo_cp(self, T_0_V: FloatArray, *, jaw: float | None = None) -> None:
+        """servo_jp towards the joints that put the virtual instrument at ``T_0_V`` (4, 4), frame 0."""
+        ch = self._instrument("servo_cp")
+        refusal = self.sm.motion_refusal()
+        if refusal is not None:
+            raise refusal_error(refusal)
+        sol = ch.solve(T_0_V, self.q_set, jaw)
+        await self.servo_jp(sol.q, instrument=sol.instrument_joints)
+
+    async def move_cp(self, T_0_V: FloatArray, *, jaw: float | None = None) -> None:
+        """move_jp to the joints that put the virtual instrument at ``T_0_V`` (4, 4), frame 0."""
+        ch = self._instrument("move_cp")
+        refusal = self.sm.motion_refusal()
+        if refusal is not None:
+            raise refusal_error(refusal)
+        sol = ch.solve(T_0_V, self.q_set, jaw)
+        await self.move_jp(sol.q, instrument=sol.instrument_joints)
+
+    async def jaw(self, *, angle: float | None = None, open: bool | None = None) -> None:
+        """Set the jaw target: ``angle`` (rad) or ``open`` (to the upper / lower jaw limit)."""
+        ch = self._instrument("a jaw command")
+        refusal = self.sm.motion_refusal()
+        if refusal is not None:
+            raise refusal_error(refusal)
+        target = ch.jaw_target(angle, open)
+        ch.target = ch.target.copy()
+        ch.target[3] = target
+
+    async def move_jp(self, q: ArrayLike, *, instrument: FloatArray | None = None) -> None:
+        """Move to the joint target ``q`` (JointMove from rest); ``is_busy`` until it arrives.
+
+        instrument : (4,) roll, wrist, yaw, jaw the instrument heads for when the move starts (move_cp), rad
+        """
         async with self._command_lock:
             refusal = self.sm.motion_refusal()
             if refusal is not None:
@@ -601,6 +787,8 @@ class ArmRuntime:
             if refusal is not None:
                 raise refusal_error(refusal)
             self._start_move(move, target, homing=False)
+            if instrument is not None and self.channel is not None:
+                self.channel.target = np.array(instrument, dtype=np.float64)
 
     async def _refuse_if_moving(self) -> None:
         """StateConflict while a move or a stop runs or a stream moves the arm; waits out a last step."""

@@ -36,6 +36,26 @@ Choices the thesis and the issue leave open, and why:
 * **Collision pairs are those of the arm that moves.** A check for one arm
   reports only pairs that involve one of its parts, so two other arms that
   already touch do not freeze the whole cell.
+* **Poses and forces go out every tick** as arrays in the outbox; the
+  publisher turns them into :class:`~shared.schemas.samples.ArmPoseSample`
+  and :class:`~shared.schemas.samples.ForceSample` messages, so the
+  quaternions and the pydantic validation never cost a control tick.
+* **Instrument joints in measured_js.** The six robot joints stay in
+  ``setpoint`` / ``measured`` of :class:`~shared.schemas.samples.ArmJointSample`
+  (and in ``measured_js`` of the REST state); the instrument's roll, wrist,
+  yaw go in its ``instrument`` field and the jaw in ``jaw``, as the schema
+  defines them, and the REST state shows them under ``instrument``.
+* **Streamed commands** (``topics.arm_command(arm)``, bodies in
+  :mod:`services.robot_gateway.commands`) are applied like the REST ones, in
+  the subscription's callback on the event loop. A refused one has nobody to
+  answer to: it is logged (the first and then every 100th of an arm) and
+  counted in the arm's status (``counters.stream_rejections``,
+  ``last_stream_rejection``); :class:`~shared.schemas.state.ArmState` has no
+  field for it.
+* **Tare** (``POST /api/forces/tare``, the ``tare`` foot switch on its
+  press) resets the force offset of one arm or of every arm with a force
+  sensor. For every arm it is all or nothing: if one instrument is touched,
+  no offset changes (the operator presses again when nothing touches).
 """
 
 from __future__ import annotations
@@ -50,7 +70,8 @@ from typing import Any, cast
 
 import nats.errors
 import numpy as np
-from pydantic import BaseModel
+from nats.aio.msg import Msg
+from pydantic import BaseModel, ValidationError
 
 from services.robot_gateway.adapters.base import SWITCH_NAMES, RobotInterface, Status
 from services.robot_gateway.adapters.kuka import KukaRsiAdapter
@@ -58,15 +79,18 @@ from services.robot_gateway.adapters.melfa import MelfaAdapter
 from services.robot_gateway.adapters.simulation import SimulationOnlyRobot
 from services.robot_gateway.adapters.switches import CanSwitchAdapter
 from services.robot_gateway.arm import ArmRuntime
+from services.robot_gateway.commands import StreamHold, StreamServoCp, StreamServoJp, stream_command_adapter
 from services.robot_gateway.core.checks import Rejection
+from services.robot_gateway.instrument import InstrumentChannel
 from services.robot_gateway.settings import GatewaySettings
 from shared import topics
 from shared.bus import Bus
-from shared.cell import ArmConfig, CellConfig, home_postures
+from shared.cell import ArmConfig, CellConfig, arm_kinematics, home_postures
 from shared.collision.models import CellCollisionModel
-from shared.errors import AramisError, HardwareError, NotFound
+from shared.errors import AramisError, HardwareError, InvalidInput, NotFound, StateConflict
 from shared.kinematics.transforms import FloatArray
-from shared.schemas.samples import ArmJointSample, SwitchSample
+from shared.schemas.geometry import Pose
+from shared.schemas.samples import ArmJointSample, ArmPoseSample, ForceSample, SwitchSample
 from shared.schemas.state import ArmState
 
 log = logging.getLogger("aramis.gateway")
@@ -96,6 +120,18 @@ class Gateway:
             else:
                 home = None if arm.home is None else np.asarray(arm.home, dtype=np.float64)
                 inst = None
+            channel = None
+            if arm.instrument is not None and arm.port is not None:
+                channel = InstrumentChannel(
+                    arm,
+                    arm_kinematics(cell, arm.name),
+                    cell.can,
+                    joints0=inst if inst is not None else np.zeros(4),
+                    period=self.period,
+                    silent_cycles=settings.robot_gateway_silent_cycles,
+                    tare_max_force=settings.robot_gateway_tare_max_force,
+                    simulation_only=settings.robot_gateway_simulation_only,
+                )
             self.arms[arm.name] = ArmRuntime(
                 arm,
                 self._robot_adapter(arm, home),
@@ -105,6 +141,7 @@ class Gateway:
                 silent_cycles=settings.robot_gateway_silent_cycles,
                 home=home,
                 instrument_joints=inst,
+                channel=channel,
             )
         self.switches: CanSwitchAdapter | None = None
         if not settings.robot_gateway_simulation_only:
@@ -112,9 +149,14 @@ class Gateway:
         self.switch_states: dict[str, bool] = dict.fromkeys(SWITCH_NAMES, False)
         self.switch_status = Status.NO_REPLY
         self._switches_seen = False
+        self._tare_pressed = False
         self.estop_pressed = False
         self.last_stop: str | None = None
         self._js_subjects = {name: topics.arm_measured_js(name) for name in self.arms}
+        self._cp_subjects = {name: topics.arm_measured_cp(name) for name in self.arms}
+        self._cf_subjects = {name: topics.arm_measured_cf(name) for name in self.arms}
+        self._subscriptions: list[Any] = []
+        self.last_tare: str | None = None
         self._state_subjects = {name: topics.arm_state(name) for name in self.arms}
         self._outbox: deque[tuple[str, Any]] = deque(maxlen=OUTBOX_SIZE)
         self._wake = asyncio.Event()
@@ -158,9 +200,16 @@ class Gateway:
             self._tasks.append(loop.create_task(self._run_switches(), name="switches"))
         if self.bus is not None:
             self._tasks.append(loop.create_task(self._run_publisher(), name="publisher"))
+            for name in self.arms:
+                sub = await self.bus.nc.subscribe(topics.arm_command(name), cb=self._on_command_message(name))
+                self._subscriptions.append(sub)
 
     async def stop(self) -> None:
         """Controlled stop of every arm, leave the real-time modes, shut every interface down."""
+        for sub in self._subscriptions:
+            with contextlib.suppress(nats.errors.Error):
+                await sub.unsubscribe()
+        self._subscriptions.clear()
         results = await asyncio.gather(*(rt.close() for rt in self.arms.values()), return_exceptions=True)
         for name, result in zip(self.arms, results, strict=True):
             if isinstance(result, BaseException):
@@ -213,9 +262,21 @@ class Gateway:
         for rt in self.arms.values():
             rt.stop(fault=reason if fault else None)
 
-    def emit_joints(self, arm: str, stamp: float, setpoint: FloatArray, measured: FloatArray) -> None:
+    def emit_joints(
+        self, arm: str, stamp: float, setpoint: FloatArray, measured: FloatArray, instrument: FloatArray | None = None
+    ) -> None:
         if self.bus is not None:
-            self._outbox.append((arm, (stamp, setpoint, measured)))
+            self._outbox.append((arm, (stamp, setpoint, measured, instrument)))
+            self._wake.set()
+
+    def emit_pose(self, arm: str, stamp: float, T_0_V: FloatArray, T_0_F: FloatArray) -> None:
+        if self.bus is not None:
+            self._outbox.append((self._cp_subjects[arm], (arm, stamp, T_0_V, T_0_F)))
+            self._wake.set()
+
+    def emit_forces(self, arm: str, stamps: FloatArray, forces: FloatArray) -> None:
+        if self.bus is not None:
+            self._outbox.append((self._cf_subjects[arm], (arm, stamps, forces)))
             self._wake.set()
 
     def emit_state(self, state: ArmState) -> None:
@@ -260,6 +321,14 @@ class Gateway:
         if pressed and not self.estop_pressed:
             self.stop_all("emergency stop", fault=True)
         self.estop_pressed = pressed
+        tare = reading.states.get("tare", False)
+        if tare and not self._tare_pressed:
+            try:
+                self.tare(None)
+            except AramisError as exc:
+                self.last_tare = f"refused: {exc.message}"
+                log.warning("tare foot switch: %s", exc.message)
+        self._tare_pressed = tare
 
     async def _run_publisher(self) -> None:
         assert self.bus is not None
@@ -269,17 +338,89 @@ class Gateway:
             self._wake.clear()
             while self._outbox:
                 key, item = self._outbox.popleft()
-                if isinstance(item, BaseModel):
-                    subject, model = key, item
-                else:
-                    stamp, setpoint, measured = item
-                    subject = self._js_subjects[key]
-                    model = ArmJointSample(arm=key, stamp=stamp, setpoint=setpoint.tolist(), measured=measured.tolist())
+                subject, model = self._message(key, item)
                 try:
                     await nc.publish(subject, model.model_dump_json().encode())
                     self.published += 1
                 except nats.errors.Error:
                     self.dropped += 1
+
+    def _message(self, key: str, item: Any) -> tuple[str, BaseModel]:
+        """The subject and message of an outbox entry (see :meth:`emit_joints`, :meth:`emit_pose` ...)."""
+        if isinstance(item, BaseModel):
+            return key, item
+        if len(item) == 4 and isinstance(item[0], str):
+            arm, stamp, T_0_V, T_0_F = item
+            pose = ArmPoseSample(
+                arm=arm,
+                stamp=stamp,
+                tip=Pose.from_matrix(T_0_V, frame="0", child=f"{arm}/tip"),
+                flange=Pose.from_matrix(T_0_F, frame="0", child=f"{arm}/flange"),
+            )
+            return key, pose
+        if len(item) == 3:
+            arm, stamps, forces = item
+            return key, ForceSample(arm=arm, stamps=stamps.tolist(), force=forces.tolist())
+        stamp, setpoint, measured, instrument = item
+        sample = ArmJointSample(arm=key, stamp=stamp, setpoint=setpoint.tolist(), measured=measured.tolist())
+        if instrument is not None:
+            sample.instrument = instrument[:3].tolist()
+            sample.jaw = float(instrument[3])
+        return self._js_subjects[key], sample
+
+    # -- streamed commands and tare ---------------------------------------------------------
+
+    def _on_command_message(self, arm: str) -> Any:
+        rt = self.arms[arm]
+
+        async def on_message(msg: Msg) -> None:
+            try:
+                await self.apply_stream_command(arm, msg.data)
+            except (AramisError, ValidationError) as exc:
+                rt.stream_rejections += 1
+                text = exc.message if isinstance(exc, AramisError) else f"invalid message: {exc.errors()[0]['msg']}"
+                rt.last_stream_rejection = text
+                if rt.stream_rejections % 100 == 1:
+                    log.warning("%s: streamed command refused (%d so far): %s", arm, rt.stream_rejections, text)
+            except Exception:  # a bug in one message must not end the subscription
+                log.exception("%s: streamed command failed", arm)
+
+        return on_message
+
+    async def apply_stream_command(self, arm: str, data: bytes) -> None:
+        """Apply one message of ``topics.arm_command(arm)`` (see :mod:`services.robot_gateway.commands`)."""
+        rt = self.arm(arm)
+        command = stream_command_adapter.validate_json(data)
+        if isinstance(command, StreamServoJp):
+            await rt.servo_jp(command.position)
+        elif isinstance(command, StreamServoCp):
+            await rt.servo_cp(command.matrix(), jaw=command.jaw)
+        elif isinstance(command, StreamHold):
+            await rt.hold()
+
+    def tare(self, arm: str | None) -> list[dict[str, Any]]:
+        """Reset the force offset of ``arm`` (every arm with a force sensor if None); StateConflict if refused."""
+        if arm is not None:
+            rt = self.arm(arm)
+            if rt.channel is None or rt.channel.sensor is None:
+                raise InvalidInput(f"arm {arm} has no force sensor", field="arm")
+            targets = [rt]
+        else:
+            targets = [rt for rt in self.arms.values() if rt.channel is not None and rt.channel.force is not None]
+            if not targets:
+                raise StateConflict("no arm has a force sensor", field="arm")
+        offsets = []
+        for rt in targets:
+            assert rt.channel is not None
+            offsets.append(rt.channel.tare_candidate())
+        out = []
+        for rt, offset in zip(targets, offsets, strict=True):
+            assert rt.channel is not None
+            rt.channel.tare = offset
+            out.append({"arm": rt.name, "tare": offset.tolist()})
+        self.last_tare = "ok: " + ", ".join(rt.name for rt in targets)
+        log.info("force offsets reset: %s", ", ".join(f"{o['arm']} {o['tare']}" for o in out))
+        return out
 
     # -- state ------------------------------------------------------------------------------
 
@@ -297,4 +438,5 @@ class Gateway:
             "switches": self.switch_status_dict(),
             "collision": self.collision_enabled,
             "last_stop": self.last_stop,
+            "last_tare": self.last_tare,
         }

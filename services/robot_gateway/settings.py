@@ -28,3 +28,10 @@ class GatewaySettings(ServiceSettings):
     robot_gateway_ws_rate: float = Field(
         default=20.0, gt=0.0, le=1000.0, description="state messages per second on /ws/state (browsers)"
     )
+    robot_gateway_tare_max_force: float = Field(
+        default=1.0,
+        gt=0.0,
+        le=100.0,
+        description="a force offset reset (tare) is refused while the instrument reads more than this, N "
+        "(thesis 3.3.5: reset while nothing touches the instrument)",
+    )

@@ -161,6 +161,37 @@ class SetpointGuard:
         assert arr is not None
         return self._check_limits(arr)
 
+    def check_stream(self, q: ArrayLike, q_ref: FloatArray, horizon: float) -> Rejection | None:
+        """A target of a tracked stream (``servo_jp``): static checks, then no joint farther from ``q_ref``
+        than ``v_max * horizon`` (what a joint covers at full speed within ``horizon`` s: a larger step is a
+        jump, not a stream). The per-cycle limits are the tracking filter's, judged by :meth:`check`.
+
+        q_ref : array, shape (n,)   the current setpoint, rad
+        """
+        arr, rejection = self._as_positions(q)
+        if rejection is not None:
+            return rejection
+        assert arr is not None
+        rejection = self._check_limits(arr)
+        if rejection is not None:
+            return rejection
+        ref = np.asarray(q_ref, dtype=np.float64)
+        if ref.shape != (self.n,):
+            raise InvalidInput(f"Expected q_ref with shape ({self.n},), got {ref.shape}", field="q_ref")
+        reach = self.v_max * float(horizon)
+        gap = np.abs(arr - ref)
+        bad = np.flatnonzero(~(gap <= reach * (1.0 + self.tolerance)))
+        if bad.size:
+            j = int(bad[0])
+            value, limit = _fmt_pair(float(gap[j]), float(reach[j]))
+            return Rejection(
+                "velocity",
+                f"j{j + 1} is {value} rad from the current setpoint, more than the {limit} rad it covers at its "
+                f"velocity limit within {float(horizon):g} s: a jump, not a stream (use move_jp)",
+                joint=j,
+            )
+        return None
+
     def check(self, q: ArrayLike, q_prev: FloatArray, v_prev: FloatArray) -> Rejection | None:
         """Judge the setpoint ``q`` that follows ``q_prev``, commanded one cycle earlier with velocity ``v_prev``.
 

@@ -40,6 +40,20 @@ Choices the thesis and the issue leave open, and why:
   continuous one), whatever the phase of the samples. The same holds for
   ``((q_k - q_{k-1}) / dt - v(t_{k-1})) / dt`` with the profile's own velocity
   ``v``. The samples therefore pass the guard with only floating-point slack.
+* Tracking a stream (``servo_jp``). :class:`TrackingFilter` follows a target
+  that a client moves at its own rate: each cycle every joint heads for the
+  target with the fastest velocity from which it can still brake onto it in
+  whole cycles (:func:`braking_speed`: the discrete braking speed
+  ``a dt (sqrt(2|e| / (a dt²) + 1/4) - 1/2)`` where that is exact, slightly
+  less between, so that the last braking step never passes the target),
+  capped at ``v_max``, and
+  changes its velocity by at most ``a_max dt``; when one cycle can land on the
+  target within the acceleration limit on both sides (arrive now, stand still
+  next) it lands exactly. The velocity it reports is the discrete one,
+  ``(q_k - q_{k-1}) / dt``, so its samples pass the guard's velocity and
+  acceleration checks by construction. A target that moves back towards the
+  joint faster than it can brake is overshot (then approached again); the
+  filter knows no joint limits, the guard judges the sample.
 * Exact endpoints. ``sample(0)`` returns ``q0`` and ``sample(duration)`` and
   later return ``q1`` bit for bit; the deceleration phase is computed from
   ``q1`` so that the last samples approach it without a rounding step, and
@@ -57,7 +71,7 @@ from numpy.typing import ArrayLike
 from shared.errors import InvalidInput
 from shared.kinematics.transforms import FloatArray
 
-__all__ = ["JointMove", "StopProfile"]
+__all__ = ["JointMove", "StopProfile", "TrackingFilter", "braking_speed"]
 
 
 def _vector(x: ArrayLike, name: str, n: int | None = None) -> FloatArray:
@@ -198,3 +212,77 @@ class StopProfile:
         q = self.q_final - self._v0 * (0.5 * rest * rest / T)
         v = self._v0 * (rest / T)
         return q, v
+
+
+def braking_speed(dist: FloatArray, adt: FloatArray, dt: float) -> FloatArray:
+    """Fastest speed from which a joint stops exactly ``dist`` ahead, slowing by ``adt`` per cycle of ``dt``.
+
+    With ``u = dist / (adt dt)`` and ``N = floor((sqrt(8u + 1) - 1) / 2)`` the stop takes ``N + 1`` cycles at
+    ``v, v - adt, ..., v - N adt``, whose sum ``dt ((N + 1) v - adt N (N + 1) / 2)`` is ``dist``. At
+    ``u = m (m + 1) / 2`` for a whole ``m`` this is ``m adt``, the textbook discrete form
+    ``adt (sqrt(2 u + 1/4) - 1/2)``; between those points the textbook form is a little faster and ends
+    with a last step past the target (up to ``adt dt``), which on a target at a joint limit is a limit
+    violation. This form never passes it.
+    """
+    u = dist / (adt * dt)
+    n = np.floor((np.sqrt(8.0 * u + 1.0) - 1.0) * 0.5)
+    v: FloatArray = adt * (u + 0.5 * n * (n + 1.0)) / (n + 1.0)
+    return v
+
+
+class TrackingFilter:
+    """Velocity- and acceleration-limited tracking of a moving joint target, one cycle of ``dt`` per step.
+
+    q0    : array, shape (n,)   start position (at rest), rad
+    v_max : array, shape (n,)   velocity limit per joint, rad/s, > 0
+    a_max : array, shape (n,)   acceleration limit per joint, rad/s², > 0
+    dt    : float               cycle, s, > 0
+
+    ``step(target)`` returns the next ``(q, v)`` with ``|v| <= v_max`` and
+    ``|v - v_prev| <= a_max dt`` per joint, ``v = (q - q_prev) / dt`` (see the
+    module docstring); ``reset(q, v)`` takes over from another source.
+    """
+
+    __slots__ = ("_adt", "a_max", "dt", "q", "v", "v_max")
+
+    def __init__(self, q0: ArrayLike, v_max: ArrayLike, a_max: ArrayLike, dt: float) -> None:
+        start = _vector(q0, "q0")
+        n = start.shape[0]
+        self.v_max: FloatArray = _positive(v_max, "v_max", n)
+        self.a_max: FloatArray = _positive(a_max, "a_max", n)
+        period = float(dt)
+        if not (math.isfinite(period) and period > 0.0):
+            raise InvalidInput(f"dt must be a positive number of seconds, got {dt!r}", field="dt")
+        self.dt: float = period
+        self._adt: FloatArray = self.a_max * period
+        self.q: FloatArray = start.copy()
+        self.v: FloatArray = np.zeros(n)
+
+    def reset(self, q: ArrayLike, v: ArrayLike | None = None) -> None:
+        """Continue from position ``q`` moving at ``v`` (default: at rest)."""
+        pos = _vector(q, "q", self.q.shape[0])
+        vel = np.zeros_like(pos) if v is None else _vector(v, "v", pos.shape[0])
+        self.q = pos.copy()
+        self.v = vel.copy()
+
+    def step(self, target: ArrayLike) -> tuple[FloatArray, FloatArray]:
+        """One cycle towards ``target`` (shape (n,), finite): the new ``(q, v)``, new arrays."""
+        goal = _vector(target, "target", self.q.shape[0])
+        dt, adt = self.dt, self._adt
+        e = goal - self.q
+        dist = np.abs(e)
+        v_brake = braking_speed(dist, adt, dt)
+        v_want = np.sign(e) * np.minimum(np.minimum(dist / dt, v_brake), self.v_max)
+        v_new = self.v + np.clip(v_want - self.v, -adt, adt)
+        v_land = e / dt
+        land = (np.abs(v_land) <= np.minimum(adt, self.v_max)) & (np.abs(v_land - self.v) <= adt)
+        q_new = self.q + v_new * dt
+        # A braking step lands on the target in exact arithmetic; rounding may put it a few ulps past,
+        # which on a target at a joint limit is a limit violation: snap those onto the target.
+        past = (np.sign(goal - q_new) == -np.sign(e)) & (np.abs(goal - q_new) <= 1e-12 * (1.0 + np.abs(goal)))
+        q_new = np.where(land | past, goal, q_new)
+        # The velocity the drives see is the discrete one (what the guard checks).
+        v_new = (q_new - self.q) / dt
+        self.q = q_new
+        self.v = v_new
+        return q_new.copy(), v_new.copy()

@@ -139,7 +139,7 @@ async def test_a_rejected_servo_jp_moves_nothing(
     if case == "above_limit":
         q[1] = load_cell("aramis").arm("arm1").robot.joint_limits[1, 1] + 0.01
     elif case == "too_fast":
-        q[0] += math.radians(60) * 0.003 * 2  # twice the step 60 deg/s allows in one 3 ms cycle
+        q[0] += math.radians(60) * 0.05 * 2  # twice what 60 deg/s covers within the 50 ms stream timeout
     else:
         q[2] = math.nan
     with pytest.raises(SetpointRejected) as info:

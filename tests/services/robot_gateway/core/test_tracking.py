@@ -1,0 +1,115 @@
+"""TrackingFilter (servo_jp tracking) and the stream check of SetpointGuard.
+
+Expected values come from the limits and the kinematics of a braking point
+mass, never from the filter's own arithmetic.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from services.robot_gateway.core.checks import SetpointGuard
+from services.robot_gateway.core.motion import TrackingFilter
+from shared.errors import InvalidInput
+
+DT = 0.003
+V = np.radians([60, 60, 60, 90, 90, 120])
+A = np.radians([300, 300, 300, 450, 450, 600])
+LIMITS = np.tile([-3.0, 3.0], (6, 1))
+
+
+def guard() -> SetpointGuard:
+    return SetpointGuard(LIMITS, V, A, DT)
+
+
+def run(f: TrackingFilter, targets: np.ndarray, g: SetpointGuard) -> np.ndarray:
+    """Step through ``targets``, every sample judged by the guard; the positions."""
+    q_prev, v_prev = f.q.copy(), f.v.copy()
+    out = []
+    for target in targets:
+        q, v = f.step(target)
+        rejection = g.check(q, q_prev, v_prev)
+        assert rejection is None, rejection
+        np.testing.assert_allclose(v, (q - q_prev) / DT, rtol=0, atol=1e-9)
+        q_prev, v_prev = q, v
+        out.append(q)
+    return np.array(out)
+
+
+def test_a_step_target_is_reached_exactly_and_in_about_the_time_optimal_time() -> None:
+    f = TrackingFilter(np.zeros(6), V, A, DT)
+    goal = np.array([0.5, -0.2, 0.0, 0.1, 0.3, -0.01])
+    qs = run(f, np.tile(goal, (2000, 1)), guard())
+    arrived = np.argmax(np.all(qs == goal, axis=1))
+    assert np.all(qs[arrived:] == goal)  # lands bit for bit and stays
+    assert np.all(f.v == 0.0)
+    # Joint 1 alone: trapezoid, D/v + v/a (0.5 rad at 60 deg/s, 300 deg/s^2).
+    t_opt = 0.5 / V[0] + V[0] / A[0]
+    # The discrete profile may gain up to a cycle or two on the continuous one.
+    assert t_opt - 2 * DT <= (arrived + 1) * DT <= t_opt + 0.05
+
+
+def test_no_overshoot_on_a_fixed_target() -> None:
+    f = TrackingFilter(np.zeros(6), V, A, DT)
+    goal = np.full(6, 0.2)
+    qs = run(f, np.tile(goal, (1500, 1)), guard())
+    assert np.all(qs <= goal)
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2, 3])
+def test_random_target_streams_always_pass_the_guard(seed: int) -> None:
+    rng = np.random.default_rng(seed)
+    f = TrackingFilter(np.zeros(6), V, A, DT)
+    g = guard()
+    # A random walk of targets plus jumps up to v_max * 50 ms, and a few sudden reversals.
+    steps = rng.normal(scale=0.01, size=(3000, 6))
+    jumps = (rng.random((3000, 1)) < 0.02) * rng.uniform(-1, 1, (3000, 6)) * V * 0.05
+    targets = np.clip(np.cumsum(steps + jumps, axis=0), -2.0, 2.0)
+    qs = run(f, targets, g)
+    assert np.all(np.isfinite(qs))
+    # It follows: after the stream stops the filter reaches the last target.
+    run(f, np.tile(targets[-1], (3000, 1)), g)
+    np.testing.assert_array_equal(f.q, targets[-1])
+
+
+def test_reset_takes_over_a_moving_setpoint() -> None:
+    f = TrackingFilter(np.zeros(6), V, A, DT)
+    v0 = 0.9 * V
+    f.reset(np.full(6, 0.1), v0)
+    g = guard()
+    q, v = f.step(np.full(6, 0.1))  # the target is behind: brake, at most a_max dt per cycle
+    assert g.check(q, np.full(6, 0.1), v0) is None
+    np.testing.assert_allclose(v, v0 - A * DT, rtol=1e-9)
+
+
+def test_bad_arguments() -> None:
+    with pytest.raises(InvalidInput):
+        TrackingFilter(np.zeros(6), -V, A, DT)
+    with pytest.raises(InvalidInput):
+        TrackingFilter(np.zeros(6), V, A, 0.0)
+    f = TrackingFilter(np.zeros(6), V, A, DT)
+    with pytest.raises(InvalidInput):
+        f.step(np.zeros(5))
+    with pytest.raises(InvalidInput):
+        f.step(np.full(6, math.nan))
+
+
+def test_stream_check_accepts_a_reachable_target_and_rejects_a_jump() -> None:
+    g = guard()
+    ref = np.zeros(6)
+    near = ref.copy()
+    near[0] = 0.9 * V[0] * 0.05
+    assert g.check_stream(near, ref, 0.05) is None
+    far = ref.copy()
+    far[3] = 1.1 * V[3] * 0.05
+    rejection = g.check_stream(far, ref, 0.05)
+    assert rejection is not None and rejection.code == "velocity" and rejection.joint == 3
+    beyond = ref.copy()
+    beyond[1] = 3.01
+    rejection = g.check_stream(beyond, ref, 100.0)
+    assert rejection is not None and rejection.code == "joint_limit" and rejection.joint == 1
+    rejection = g.check_stream([0.0] * 5, ref, 0.05)
+    assert rejection is not None and rejection.code == "shape"
