@@ -1,0 +1,163 @@
+"""``aramis bench gateway``: four arms streaming servo_jp through the gateway, collision checking on.
+
+Prints, after a line per arm (read by a program, keep the format)::
+
+    stream: 4 arms 60 s missed_cycles <n> setpoint_latency p50 <us> us p99 <us> us
+    tick_lateness: p99 <us> us max <us> us
+
+The simulated cell runs as its own process (the service ``aramis sim``
+starts, on free ports), the gateway in this one, as the service would: one
+control task per arm every 3 ms, the whole-cell collision check on every
+setpoint that moves, the simulator's MELFA controllers at 7.11 ms. All four
+arms are enabled and homed; then a stream task per arm calls ``servo_jp``
+every 3 ms with a slow sine of a few degrees around home for ``--seconds``.
+
+* ``missed_cycles``: controller cycles in the real-time mode that got no
+  fresh MOVE, summed over the four simulated controllers over the window.
+* ``setpoint_latency``: from a ``servo_jp`` call returning (the setpoint
+  accepted: checks done, the stream's target replaced) to the first adapter
+  write after it, which carries the first setpoint tracking the new target
+  (the adapter's ``write`` is wrapped to time-stamp it). That is the time a
+  stream setpoint waits in the gateway; the checks themselves run in the call.
+* ``tick_lateness``: how late each control tick started against its
+  absolute 3 ms deadline (the arms' own lateness rings), over every arm.
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import bisect
+import gc
+import tempfile
+import time
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from bench.sim import _controller_counts, _get, _start_sim
+from services.robot_gateway.arm import ArmRuntime
+from services.robot_gateway.gateway import Gateway
+from services.robot_gateway.settings import GatewaySettings
+from shared.cell import CellConfig, home_postures
+from shared.schemas.state import OperatingState
+
+PERIOD = 0.003
+WARMUP = 1.0
+
+
+def _stamp_writes(rt: ArmRuntime, stamps: list[float]) -> None:
+    adapter = rt.adapter
+    write = adapter.write
+
+    def timed(t: float, dt: float, q: Any) -> Any:
+        stamps.append(time.perf_counter())
+        return write(t, dt, q)
+
+    adapter.write = timed  # type: ignore[method-assign]
+
+
+async def _stream(rt: ArmRuntime, q0: np.ndarray, phase: float, until: float, calls: list[float]) -> int:
+    loop = asyncio.get_running_loop()
+    amp = np.radians([1.0, 1.0, 1.0, 2.0, 2.0, 3.0])
+    deadline = loop.time()
+    rejected = 0
+    while loop.time() < until:
+        now = loop.time()
+        try:
+            await rt.servo_jp(q0 + amp * np.sin(2 * np.pi * 0.1 * now + phase))
+            calls.append(time.perf_counter())
+        except Exception:
+            rejected += 1
+        deadline += PERIOD
+        await asyncio.sleep(max(0.0, deadline - loop.time()))
+    return rejected
+
+
+def _latencies(calls: list[float], writes: list[float]) -> np.ndarray:
+    out = []
+    for c in calls:
+        i = bisect.bisect_right(writes, c)
+        if i < len(writes):
+            out.append(writes[i] - c)
+    return np.asarray(out)
+
+
+async def _run(seconds: float, collision: bool) -> None:
+    with tempfile.TemporaryDirectory(prefix="aramis-bench-gateway-") as tmp:
+        proc, url = _start_sim(Path(tmp), 0.00711)
+        try:
+            data = _get(f"{url}/cell")
+            assert data is not None
+            cell = CellConfig.model_validate(data)
+            settings = GatewaySettings(data_dir=Path(tmp), robot_gateway_collision=collision)
+            gateway = Gateway(cell, settings)
+            await gateway.start()
+            arms = list(gateway.arms.values())
+            for rt in arms:
+                await rt.enable()
+                await rt.home()
+            end = time.monotonic() + 30.0
+            while not all(rt.sm.is_homed and not rt.sm.is_busy for rt in arms):
+                if time.monotonic() > end:
+                    raise SystemExit("the arms did not home within 30 s")
+                await asyncio.sleep(0.05)
+            gc.freeze()  # as the service does after start-up
+            homes = home_postures(cell)
+            writes: dict[str, list[float]] = {rt.name: [] for rt in arms}
+            calls: dict[str, list[float]] = {rt.name: [] for rt in arms}
+            for rt in arms:
+                _stamp_writes(rt, writes[rt.name])
+            loop = asyncio.get_running_loop()
+            until = loop.time() + WARMUP + seconds
+            tasks = [
+                asyncio.create_task(_stream(rt, homes[rt.name][0], 1.7 * i, until, calls[rt.name]))
+                for i, rt in enumerate(arms)
+            ]
+            await asyncio.sleep(WARMUP)
+            before = await asyncio.to_thread(_controller_counts, url)
+            ticks0 = {rt.name: rt.ticks for rt in arms}
+            t_window = time.perf_counter()
+            rejected = await asyncio.gather(*tasks)
+            after = await asyncio.to_thread(_controller_counts, url)
+            faulted = [rt.name for rt in arms if rt.sm.state is OperatingState.FAULT]
+            lat_all, tick_all = [], []
+            for rt, rej in zip(arms, rejected, strict=True):
+                c = [x for x in calls[rt.name] if x >= t_window]
+                lat = _latencies(c, writes[rt.name])
+                lateness = rt.lateness()  # the newest ticks: keep those of the window
+                tick = lateness[max(0, lateness.size - (rt.ticks - ticks0[rt.name])) :]
+                lat_all.append(lat)
+                tick_all.append(tick)
+                cyc = after[rt.name][0] - before[rt.name][0]
+                mis = after[rt.name][1] - before[rt.name][1]
+                p50 = np.percentile(lat, 50) * 1e6 if lat.size else float("nan")
+                print(
+                    f"  {rt.name}: calls {len(c)} rejected {rej} controller cycles {cyc} missed {mis} "
+                    f"latency p50 {p50:.0f} us ticks {tick.size} late>period {int(np.sum(tick > PERIOD))}"
+                )
+            if faulted:
+                print(f"  faulted: {', '.join(faulted)}")
+            await gateway.stop()
+        finally:
+            proc.terminate()
+            proc.wait(timeout=10)
+    missed = sum(after[n][1] - before[n][1] for n in after)
+    lat = np.concatenate(lat_all) * 1e6
+    tick = np.concatenate(tick_all) * 1e6
+    print(
+        f"stream: {len(arms)} arms {seconds:g} s missed_cycles {missed} "
+        f"setpoint_latency p50 {np.percentile(lat, 50):.0f} us p99 {np.percentile(lat, 99):.0f} us"
+    )
+    print(f"tick_lateness: p99 {np.percentile(tick, 99):.0f} us max {tick.max():.0f} us")
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="aramis bench gateway", description=__doc__.splitlines()[0])
+    parser.add_argument("--seconds", type=float, default=60.0, help="measured streaming time")
+    parser.add_argument("--no-collision", action="store_true", help="collision checking off (for comparison)")
+    args = parser.parse_args(list(argv or []))
+    asyncio.run(_run(args.seconds, not args.no_collision))
+    return 0
