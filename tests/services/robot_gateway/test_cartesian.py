@@ -35,6 +35,7 @@ from shared.kinematics.chain import straight_instrument_pose
 from shared.schemas.geometry import Pose
 from shared.schemas.samples import ArmJointSample, ArmPoseSample, ForceSample
 from shared.schemas.state import OperatingState
+from shared.wire.can_frames import DriveFault
 from tests.waiting import wait_for
 
 PERIOD = 0.003
@@ -281,6 +282,13 @@ async def test_a_silent_instrument_drive_faults_the_arm(sim: SimulatedCell, gate
     await wait_for(lambda: rt.state is OperatingState.FAULT, "FAULT")
     assert "instrument" in (rt.sm.fault or "")
     sim.drives["arm1"].faults.silent = False
+    # While it was mute the drive may have latched its own fault (its watchdog, when the faulted arm
+    # stopped feeding it); let that reach the gateway before the reset, as an operator would see it.
+    drive_adapter = rt.channel.drive  # type: ignore[union-attr]
+    await wait_for(
+        lambda: sim.drives["arm1"].fault == DriveFault.NONE or drive_adapter.fault is not None,  # type: ignore[union-attr]
+        "the drive's latched fault at the gateway",
+    )
     await rt.reset()
     await rt.enable()
     await ticks(rt, 30)
