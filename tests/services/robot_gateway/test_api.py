@@ -15,21 +15,10 @@ import uvicorn
 import websockets
 
 from services.device_sim.host import SimulatedCell
-from services.device_sim.settings import DeviceSimSettings
 from services.robot_gateway.main import create_app
 from services.robot_gateway.settings import GatewaySettings
 from shared.cell import load_cell
 from tests.waiting import wait_for
-
-
-@pytest.fixture
-async def sim(tmp_path: Path) -> AsyncIterator[SimulatedCell]:
-    cell = SimulatedCell(load_cell("aramis"), DeviceSimSettings(data_dir=tmp_path), ephemeral=True)
-    await cell.start()
-    try:
-        yield cell
-    finally:
-        await cell.stop()
 
 
 @pytest.fixture

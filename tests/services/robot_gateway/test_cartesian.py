@@ -21,7 +21,6 @@ import pytest
 import uvicorn
 
 from services.device_sim.host import SimulatedCell
-from services.device_sim.settings import DeviceSimSettings
 from services.robot_gateway.adapters.base import instrument_joints_from_wheels
 from services.robot_gateway.arm import ArmRuntime, SetpointRejected
 from services.robot_gateway.gateway import Gateway
@@ -36,21 +35,12 @@ from shared.schemas.geometry import Pose
 from shared.schemas.samples import ArmJointSample, ArmPoseSample, ForceSample
 from shared.schemas.state import OperatingState
 from shared.wire.can_frames import DriveFault
+from tests.services.robot_gateway.helpers import homed
 from tests.waiting import wait_for
 
 PERIOD = 0.003
 #: The tare threshold of these tests, N: below the ~0.5 N the 4 mm press gives across the shaft.
 TARE_MAX = 0.2
-
-
-@pytest.fixture
-async def sim(tmp_path: Path) -> AsyncIterator[SimulatedCell]:
-    cell = SimulatedCell(load_cell("aramis"), DeviceSimSettings(data_dir=tmp_path), ephemeral=True)
-    await cell.start()
-    try:
-        yield cell
-    finally:
-        await cell.stop()
 
 
 def settings(tmp_path: Path, **kw: Any) -> GatewaySettings:
@@ -81,14 +71,6 @@ async def streaming(sim: SimulatedCell, tmp_path: Path) -> AsyncIterator[Gateway
         yield gw
     finally:
         await gw.stop()
-
-
-async def homed(gw: Gateway, name: str = "arm1") -> ArmRuntime:
-    rt = gw.arm(name)
-    await rt.enable()
-    await rt.home()
-    await wait_for(lambda: rt.sm.is_homed and not rt.sm.is_busy, "homing done")
-    return rt
 
 
 async def ticks(rt: ArmRuntime, n: int) -> None:

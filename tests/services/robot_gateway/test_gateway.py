@@ -14,7 +14,6 @@ import numpy as np
 import pytest
 
 from services.device_sim.host import SimulatedCell
-from services.device_sim.settings import DeviceSimSettings
 from services.robot_gateway.arm import ArmRuntime, SetpointRejected
 from services.robot_gateway.gateway import Gateway
 from services.robot_gateway.settings import GatewaySettings
@@ -26,20 +25,11 @@ from shared.errors import StateConflict
 from shared.kinematics.chain import arm_joints_from_instrument_pose, straight_instrument_pose
 from shared.schemas.samples import ArmJointSample
 from shared.schemas.state import ArmState, OperatingState
+from tests.services.robot_gateway.helpers import homed
 from tests.waiting import wait_for
 
 # Joints the simulated MELFA reports after a hold: its servo settles on the setpoint.
 SETTLED = 1e-5
-
-
-@pytest.fixture
-async def sim(tmp_path: Path) -> AsyncIterator[SimulatedCell]:
-    cell = SimulatedCell(load_cell("aramis"), DeviceSimSettings(data_dir=tmp_path), ephemeral=True)
-    await cell.start()
-    try:
-        yield cell
-    finally:
-        await cell.stop()
 
 
 @pytest.fixture
@@ -50,14 +40,6 @@ async def gateway(sim: SimulatedCell, tmp_path: Path) -> AsyncIterator[Gateway]:
         yield gw
     finally:
         await gw.stop()
-
-
-async def homed(gw: Gateway, name: str = "arm1") -> ArmRuntime:
-    rt = gw.arm(name)
-    await rt.enable()
-    await rt.home()
-    await wait_for(lambda: rt.sm.is_homed and not rt.sm.is_busy, "homing done")
-    return rt
 
 
 async def settled(sim: SimulatedCell, rt: ArmRuntime, tol: float = SETTLED) -> np.ndarray:

@@ -41,22 +41,13 @@ from shared.collision.models import CellCollisionModel
 from shared.errors import StateConflict
 from shared.kinematics.chain import arm_joints_from_instrument_pose, straight_instrument_pose
 from shared.schemas.state import ArmState, OperatingState
+from tests.services.robot_gateway.helpers import homed
 from tests.waiting import free_udp_port, wait_for
 
 PERIOD = 0.003  # the gateway's default control period (thesis 3.5)
 SILENT_CYCLES = 20
 # The MXT wire carries single precision; the simulated servo approaches its command asymptotically.
 SETTLED = 1e-5
-
-
-@pytest.fixture
-async def sim(tmp_path: Path) -> AsyncIterator[SimulatedCell]:
-    cell = SimulatedCell(load_cell("aramis"), DeviceSimSettings(data_dir=tmp_path), ephemeral=True)
-    await cell.start()
-    try:
-        yield cell
-    finally:
-        await cell.stop()
 
 
 def settings(tmp_path: Path, **overrides: Any) -> GatewaySettings:
@@ -89,14 +80,6 @@ def melfa(sim: SimulatedCell, name: str) -> MelfaController:
     ctl = sim.controllers[name]
     assert isinstance(ctl, MelfaController)
     return ctl
-
-
-async def homed(gw: Gateway, name: str = "arm1") -> ArmRuntime:
-    rt = gw.arm(name)
-    await rt.enable()
-    await rt.home()
-    await wait_for(lambda: rt.sm.is_homed and not rt.sm.is_busy, f"{name} homed")
-    return rt
 
 
 async def ticks(rt: ArmRuntime, n: int) -> None:
