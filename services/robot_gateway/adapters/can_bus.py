@@ -50,7 +50,7 @@ import logging
 import socket
 import threading
 import time
-from collections.abc import Callable
+from collections.abc import Awaitable, Callable
 
 import can
 
@@ -358,6 +358,18 @@ class CanAdapter:
     def _handlers(self) -> dict[int, Handler]:
         """The frames this adapter reads: id -> handler."""
         raise NotImplementedError
+
+    async def _configure(self, probe: Callable[[], Awaitable[object]]) -> None:
+        """UNCONFIGURED -> INACTIVE: open the bus and ``probe`` the node; a silent node closes it again."""
+        if self._lifecycle != Lifecycle.UNCONFIGURED:
+            raise StateConflict(f"{self.name}: configure from {self._lifecycle}")
+        await self._open()
+        try:
+            await probe()
+        except CommsTimeout:
+            await self._close()
+            raise
+        self._lifecycle = Lifecycle.INACTIVE
 
     async def _open(self) -> None:
         if self._lifecycle == Lifecycle.FINALIZED:

@@ -114,15 +114,7 @@ class CanForceAdapter(CanAdapter):
             raise DeviceFault(f"{self.name}: amplifier refused {cmd.name} ({request})", command=cmd.name)
 
     async def configure(self) -> None:
-        if self._lifecycle != Lifecycle.UNCONFIGURED:
-            raise StateConflict(f"{self.name}: configure from {self._lifecycle}")
-        await self._open()
-        try:
-            await self._command(GsvRequest(GsvCommand.STOP_TRANSMISSION))
-        except CommsTimeout:
-            await self._close()
-            raise
-        self._lifecycle = Lifecycle.INACTIVE
+        await self._configure(lambda: self._command(GsvRequest(GsvCommand.STOP_TRANSMISSION)))
 
     async def activate(self) -> None:
         if self._lifecycle == Lifecycle.ACTIVE:

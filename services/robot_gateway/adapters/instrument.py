@@ -91,15 +91,7 @@ class CanInstrumentAdapter(CanAdapter):
                 self._lifecycle = Lifecycle.INACTIVE
 
     async def configure(self) -> None:
-        if self._lifecycle != Lifecycle.UNCONFIGURED:
-            raise StateConflict(f"{self.name}: configure from {self._lifecycle}")
-        await self._open()
-        try:
-            await self._request(None, self._feedback_id, lambda f: True, "drive feedback")
-        except CommsTimeout:
-            await self._close()
-            raise
-        self._lifecycle = Lifecycle.INACTIVE
+        await self._configure(lambda: self._request(None, self._feedback_id, lambda f: True, "drive feedback"))
 
     async def activate(self) -> None:
         if self._lifecycle == Lifecycle.ACTIVE:

@@ -19,7 +19,7 @@ import time
 from services.robot_gateway.adapters.base import SWITCH_NAMES, Lifecycle, Status, SwitchReading
 from services.robot_gateway.adapters.can_bus import CanAdapter, Handler
 from shared.cell import CanBusConfig, SwitchBoxConfig
-from shared.errors import CommsTimeout, InvalidInput, StateConflict
+from shared.errors import InvalidInput, StateConflict
 from shared.wire.can_frames import FC_TPDO1, Frame, cob_id, decode_switch_state
 
 
@@ -59,15 +59,7 @@ class CanSwitchAdapter(CanAdapter):
         self._fresh = True
 
     async def configure(self) -> None:
-        if self._lifecycle != Lifecycle.UNCONFIGURED:
-            raise StateConflict(f"{self.name}: configure from {self._lifecycle}")
-        await self._open()
-        try:
-            await self._request(None, self._state_id, lambda f: True, "switch state")
-        except CommsTimeout:
-            await self._close()
-            raise
-        self._lifecycle = Lifecycle.INACTIVE
+        await self._configure(lambda: self._request(None, self._state_id, lambda f: True, "switch state"))
 
     async def activate(self) -> None:
         if self._lifecycle == Lifecycle.ACTIVE:
