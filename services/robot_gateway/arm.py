@@ -240,6 +240,7 @@ class ArmRuntime:
         self.last_rejection: Rejection | None = None
         self.rejection_stamp = 0.0
         self.reading_status = Status.NO_REPLY
+        self.reading_missed = 0  # consecutive reads without a fresh reply
         self._stream_q: FloatArray | None = None
         self._stream_stamp = 0.0
         self._profile: JointMove | StopProfile | None = None
@@ -391,6 +392,7 @@ class ArmRuntime:
         """One control cycle at loop time ``now`` (see the module docstring)."""
         reading = self.adapter.read(now, self.period)
         self.reading_status = reading.status
+        self.reading_missed = reading.missed
         self.measured = reading.position.copy()
         ch = self.channel
         writing = self.sm.state in _WRITING

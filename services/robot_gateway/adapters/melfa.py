@@ -154,9 +154,11 @@ class MelfaAdapter:
     # -- data link -------------------------------------------------------
 
     async def _request(self, command: str, args: str = "") -> datalink.Reply:
-        if self._writer is None or self._reader is None:
-            raise _Link("not connected")
         async with self._lock:
+            # Checked under the lock: a request queued behind one that lost the
+            # connection must not write to the closed link.
+            if self._writer is None or self._reader is None:
+                raise _Link("not connected")
             try:
                 self._writer.write(datalink.format_request(self.robot_no, self.slot, command, args))
                 await self._writer.drain()

@@ -273,11 +273,14 @@ async def test_a_silent_controller_faults_the_arm_after_the_configured_cycles(
     monkeypatch.setattr(gateway, "emit_state", record)
     await ticks(rt, 5)
     silenced_at = rt.ticks
+    # On a loaded machine the reply of the last tick may still be overdue here;
+    # those reads already count as silent ones.
+    overdue = rt.reading_missed
     melfa(sim, "arm1").faults.silent = True
     await wait_for(lambda: rt.state is OperatingState.FAULT, "FAULT")
     assert fault_ticks, "the FAULT state was not published"
     # At most one reply was on its way when the controller fell silent.
-    assert SILENT_CYCLES <= fault_ticks[0] - silenced_at <= SILENT_CYCLES + 2
+    assert SILENT_CYCLES - overdue <= fault_ticks[0] - silenced_at <= SILENT_CYCLES + 2
     assert "silent" in (rt.sm.fault or "")
 
 
