@@ -105,6 +105,11 @@ def arm_measured_cf(arm: str) -> str:
     return _subject(GATEWAY, "arm", validate_token(arm, name="arm"), "measured_cf")
 
 
+def arm_rejection(arm: str) -> str:
+    """Setpoints and streamed commands of an arm the gateway refused (shared.schemas.state.CommandRejection)."""
+    return _subject(GATEWAY, "arm", validate_token(arm, name="arm"), "rejection")
+
+
 def arm_gripper(arm: str) -> str:
     """Gripper state of an arm's instrument (closed or open), published when it changes."""
     return _subject(GATEWAY, "arm", validate_token(arm, name="arm"), "gripper")
@@ -116,6 +121,7 @@ ARM_MEASURED_JS_ALL: Final = _subject(GATEWAY, "arm", "*", "measured_js")
 ARM_MEASURED_CP_ALL: Final = _subject(GATEWAY, "arm", "*", "measured_cp")
 ARM_MEASURED_CF_ALL: Final = _subject(GATEWAY, "arm", "*", "measured_cf")
 ARM_GRIPPER_ALL: Final = _subject(GATEWAY, "arm", "*", "gripper")
+ARM_REJECTION_ALL: Final = _subject(GATEWAY, "arm", "*", "rejection")
 ARM_ALL: Final = _subject(GATEWAY, "arm", ">")
 
 # --- masters (haptics) ----------------------------------------------------------------------------------------------

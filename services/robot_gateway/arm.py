@@ -122,7 +122,7 @@ from shared.cell import ArmConfig
 from shared.errors import AramisError, HardwareError, InvalidInput, StateConflict
 from shared.kinematics.transforms import FloatArray
 from shared.schemas.geometry import Pose
-from shared.schemas.state import ArmState, OperatingState
+from shared.schemas.state import ArmState, CommandRejection, OperatingState
 
 log = logging.getLogger("aramis.gateway.arm")
 
@@ -194,6 +194,8 @@ class CellLink(Protocol):
     def emit_forces(self, arm: str, stamps: FloatArray, forces: FloatArray) -> None: ...
 
     def emit_state(self, state: ArmState) -> None: ...
+
+    def emit_rejection(self, rejection: CommandRejection) -> None: ...
 
 
 class ArmRuntime:
@@ -451,10 +453,10 @@ class ArmRuntime:
             if not np.array_equal(q_next, self.q_set):
                 rejection = self.link.collides(self.name, q_next)
                 if rejection is not None:
-                    self._reject(rejection)
+                    self._reject(rejection, publish=True)
                     self.link.stop_all(f"{self.name}: {rejection.reason}")
         elif rejection is not None:
-            self._reject(rejection)
+            self._reject(rejection, publish=True)
             self._controlled_stop()
         if rejection is not None:
             q_next, done = self._next(now)
@@ -547,10 +549,23 @@ class ArmRuntime:
         if fault is not None and self.source is Source.HOLD:
             self._fault(fault)
 
-    def _reject(self, rejection: Rejection) -> None:
+    def _reject(self, rejection: Rejection, *, publish: bool = False) -> None:
+        """Keep ``rejection`` for the status; ``publish`` it (a tick's, which no caller hears of)."""
         self.last_rejection = rejection
         self.rejection_stamp = time.time()
         log.warning("%s: setpoint rejected (%s): %s", self.name, rejection.code, rejection.reason)
+        if publish:
+            self.link.emit_rejection(
+                CommandRejection(
+                    arm=self.name,
+                    stamp=self.rejection_stamp,
+                    source="tick",
+                    code=rejection.code,
+                    reason=rejection.reason,
+                    field=rejection.field,
+                    joint=rejection.joint,
+                )
+            )
 
     def _fault(self, reason: str) -> None:
         """FAULT now: stop writing, leave the real-time mode in a task of its own."""

@@ -48,10 +48,12 @@ Choices the thesis and the issue leave open, and why:
 * **Streamed commands** (``topics.arm_command(arm)``, bodies in
   :mod:`services.robot_gateway.commands`) are applied like the REST ones, in
   the subscription's callback on the event loop. A refused one has nobody to
-  answer to: it is logged (the first and then every 100th of an arm) and
+  answer to: it is published on ``topics.arm_rejection(arm)`` as a
+  :class:`~shared.schemas.state.CommandRejection` (``source="stream"``),
   counted in the arm's status (``counters.stream_rejections``,
-  ``last_stream_rejection``); :class:`~shared.schemas.state.ArmState` has no
-  field for it.
+  ``last_stream_rejection``) and logged (the first and then every 100th of
+  an arm). A setpoint of a running stream or move that fails a check in the
+  tick goes out the same way with ``source="tick"``.
 * **Tare** (``POST /api/forces/tare``, the ``tare`` foot switch on its
   press) resets the force offset of one arm or of every arm with a force
   sensor. For every arm it is all or nothing: if one instrument is touched,
@@ -78,7 +80,7 @@ from services.robot_gateway.adapters.kuka import KukaRsiAdapter
 from services.robot_gateway.adapters.melfa import MelfaAdapter
 from services.robot_gateway.adapters.simulation import SimulationOnlyRobot
 from services.robot_gateway.adapters.switches import CanSwitchAdapter
-from services.robot_gateway.arm import ArmRuntime
+from services.robot_gateway.arm import ArmRuntime, SetpointRejected
 from services.robot_gateway.commands import StreamHold, StreamServoCp, StreamServoJp, stream_command_adapter
 from services.robot_gateway.core.checks import Rejection
 from services.robot_gateway.instrument import InstrumentChannel
@@ -86,12 +88,13 @@ from services.robot_gateway.settings import GatewaySettings
 from shared import topics
 from shared.bus import Bus
 from shared.cell import ArmConfig, CellConfig, arm_kinematics, home_postures
+from shared.collision.checker import CellChecker
 from shared.collision.models import CellCollisionModel
 from shared.errors import AramisError, HardwareError, InvalidInput, NotFound, StateConflict
 from shared.kinematics.transforms import FloatArray
 from shared.schemas.geometry import Pose
 from shared.schemas.samples import ArmJointSample, ArmPoseSample, ForceSample, SwitchSample
-from shared.schemas.state import ArmState
+from shared.schemas.state import ArmState, CommandRejection
 
 log = logging.getLogger("aramis.gateway")
 
@@ -99,6 +102,29 @@ log = logging.getLogger("aramis.gateway")
 OUTBOX_SIZE = 20_000
 #: Time the path check of a move runs before it yields to the control ticks, s.
 CHECK_SLICE = 0.001
+
+
+def _stream_rejection(arm: str, exc: AramisError | ValidationError) -> CommandRejection:
+    """The message that tells the bus why a streamed command of ``arm`` was refused."""
+    if isinstance(exc, ValidationError):
+        first = exc.errors()[0]
+        field = ".".join(str(part) for part in first["loc"]) or None
+        return CommandRejection(
+            arm=arm,
+            stamp=time.time(),
+            source="stream",
+            code="invalid",
+            reason=f"invalid message: {first['msg']}",
+            field=field,
+        )
+    if isinstance(exc, SetpointRejected):
+        r = exc.rejection
+        return CommandRejection(
+            arm=arm, stamp=time.time(), source="stream", code=r.code, reason=r.reason, field=r.field, joint=r.joint
+        )
+    return CommandRejection(
+        arm=arm, stamp=time.time(), source="stream", code=exc.code, reason=exc.message, field=exc.field
+    )
 
 
 class Gateway:
@@ -111,6 +137,9 @@ class Gateway:
         self.period = settings.robot_gateway_period
         self.collision_enabled = settings.robot_gateway_collision
         self.model = CellCollisionModel.from_cell(cell)
+        self.checker = CellChecker(self.model)
+        self._check_q = np.zeros((len(self.checker.arm_names), 6))
+        self._check_inst = np.zeros((len(self.checker.arm_names), 2))
         homes = home_postures(cell)
         self.arms: dict[str, ArmRuntime] = {}
         for arm in cell.arms:
@@ -158,6 +187,7 @@ class Gateway:
         self._subscriptions: list[Any] = []
         self.last_tare: str | None = None
         self._state_subjects = {name: topics.arm_state(name) for name in self.arms}
+        self._rejection_subjects = {name: topics.arm_rejection(name) for name in self.arms}
         self._outbox: deque[tuple[str, Any]] = deque(maxlen=OUTBOX_SIZE)
         self._wake = asyncio.Event()
         self._tasks: list[asyncio.Task[None]] = []
@@ -227,16 +257,20 @@ class Gateway:
     # -- what the arms ask of the cell ------------------------------------------------------
 
     def collides(self, arm: str, q: FloatArray) -> Rejection | None:
-        """Whole-cell check of ``arm`` at ``q`` against the other arms' newest setpoints."""
-        postures: dict[str, tuple[FloatArray, FloatArray | None]] = {
-            name: (rt.q_set, rt.instrument_joints) for name, rt in self.arms.items()
-        }
-        postures[arm] = (q, self.arms[arm].instrument_joints)
-        report = self.model.check(postures)
-        if not report.collides:
-            return None
-        prefix = arm + "/"
-        pairs = [p for p in report.pairs if p[0].startswith(prefix) or p[1].startswith(prefix)]
+        """Whole-cell check of ``arm`` at ``q`` against the other arms' newest setpoints.
+
+        Only the pairs with a part of ``arm`` are tested (:class:`~shared.collision.checker.CellChecker`):
+        the other arms' pairs among themselves were tested with their own setpoints.
+        """
+        Q, I = self._check_q, self._check_inst
+        names = self.checker.arm_names
+        for k, name in enumerate(names):
+            rt = self.arms[name]
+            Q[k] = q if name == arm else rt.q_set
+            inst = rt.instrument_joints
+            if inst is not None:
+                I[k] = inst[:2]
+        pairs = self.checker.check(Q, I, names.index(arm))
         if not pairs:
             return None
         a, b = pairs[0]
@@ -283,6 +317,11 @@ class Gateway:
         self.states[state.arm] = state
         if self.bus is not None:
             self._outbox.append((self._state_subjects[state.arm], state))
+            self._wake.set()
+
+    def emit_rejection(self, rejection: CommandRejection) -> None:
+        if self.bus is not None:
+            self._outbox.append((self._rejection_subjects[rejection.arm], rejection))
             self._wake.set()
 
     def _emit_switch(self, name: str, pressed: bool) -> None:
@@ -378,6 +417,7 @@ class Gateway:
                 await self.apply_stream_command(arm, msg.data)
             except (AramisError, ValidationError) as exc:
                 rt.stream_rejections += 1
+                self.emit_rejection(_stream_rejection(arm, exc))
                 text = exc.message if isinstance(exc, AramisError) else f"invalid message: {exc.errors()[0]['msg']}"
                 rt.last_stream_rejection = text
                 if rt.stream_rejections % 100 == 1:

@@ -4,8 +4,8 @@
 tens of thousands of positions. Its NumPy path (the reference) builds the arm's
 boxes, runs the broad phase and hands the surviving pairs to the separating-axis
 test in many vectorized calls. Here the same three stages run as one loop over
-the positions, compiled with numba when it is installed (``pip install
-aramis[fast]``); :data:`AVAILABLE` says whether it is, and without it the
+the positions, compiled with numba when it is installed (a dependency of
+``aramis``); :data:`AVAILABLE` says whether it is, and without it the
 caller uses the NumPy path.
 
 Same decisions as the NumPy path. Every quantity is formed by the same

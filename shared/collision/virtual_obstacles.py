@@ -63,7 +63,7 @@ Choices
 * Backends. ``"numpy"`` is the reference above. ``"fast"`` (the default) runs
   the boxes, the broad phase and the narrow phase of each block as one compiled
   loop (:mod:`shared.collision._numba`) where numba is installed
-  (``aramis[fast]``) and is ``"numpy"`` otherwise; it gives the same hits,
+  (a dependency of ``aramis``) and is ``"numpy"`` otherwise; it gives the same hits,
   position by position, as the reference (the same operations in the same
   order; tested on random input). Its stage times count the frames and boxes as
   "boxes", the fused broad and narrow phase as "broad", and only the NumPy test

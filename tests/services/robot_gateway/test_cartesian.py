@@ -33,7 +33,7 @@ from shared.errors import InvalidInput, KinematicsError, StateConflict
 from shared.kinematics.chain import straight_instrument_pose
 from shared.schemas.geometry import Pose
 from shared.schemas.samples import ArmJointSample, ArmPoseSample, ForceSample
-from shared.schemas.state import OperatingState
+from shared.schemas.state import CommandRejection, OperatingState
 from shared.wire.can_frames import DriveFault
 from tests.services.robot_gateway.helpers import homed
 from tests.waiting import wait_for
@@ -429,10 +429,12 @@ async def test_a_servo_jp_stream_over_nats_is_followed_then_holds(
     poses: list[ArmPoseSample] = []
     forces: list[ForceSample] = []
     joints: list[ArmJointSample] = []
+    rejections: list[CommandRejection] = []
     try:
         await bus.subscribe_model(topics.arm_measured_cp("arm1"), ArmPoseSample, _append(poses))
         await bus.subscribe_model(topics.arm_measured_cf("arm1"), ForceSample, _append(forces))
         await bus.subscribe_model(topics.arm_measured_js("arm1"), ArmJointSample, _append(joints))
+        await bus.subscribe_model(topics.arm_rejection("arm1"), CommandRejection, _append(rejections))
         await bus.barrier()
         gw = Gateway(
             sim.cell, settings(tmp_path, nats_url=nats_url, robot_gateway_stream_timeout=TOLERANT_TIMEOUT), bus
@@ -460,11 +462,19 @@ async def test_a_servo_jp_stream_over_nats_is_followed_then_holds(
             ctl = sim.controllers["arm1"]
             await wait_for(lambda: bool(np.max(np.abs(ctl.q - target)) < 1e-5), "the controller on the target")
             assert rt.stream_rejections == 0
-            # A bad message is counted, not answered.
+            # A bad message is counted and published, not answered.
+            beyond = target.copy()
+            beyond[0] = sim.cell.arm("arm1").robot.joint_limits[0, 1] + 0.01
             await nc.publish(subject, b'{"command": "servo_jp", "position": [1, 2]}')
             await nc.publish(subject, b"not json")
-            await wait_for(lambda: rt.stream_rejections == 2, "two refused messages")
-            assert rt.status()["counters"]["stream_rejections"] == 2
+            await nc.publish(subject, json.dumps({"command": "servo_jp", "position": beyond.tolist()}).encode())
+            await wait_for(lambda: rt.stream_rejections == 3, "three refused messages")
+            assert rt.status()["counters"]["stream_rejections"] == 3
+            await wait_for(lambda: len(rejections) == 3, "three rejections on NATS")
+            assert all(r.arm == "arm1" and r.source == "stream" for r in rejections)
+            assert rejections[1].code == "invalid"
+            assert (rejections[2].code, rejections[2].joint, rejections[2].field) == ("joint_limit", 0, "position")
+            np.testing.assert_array_equal(rt.q_set, target)  # nothing moved on them
             await wait_for(lambda: len(poses) > 20 and len(forces) > 20, "poses and forces on NATS")
         finally:
             await gw.stop()

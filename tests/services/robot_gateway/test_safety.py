@@ -40,7 +40,7 @@ from shared.cell import CellConfig, arm_kinematics, home_postures, load_cell
 from shared.collision.models import CellCollisionModel
 from shared.errors import StateConflict
 from shared.kinematics.chain import arm_joints_from_instrument_pose, straight_instrument_pose
-from shared.schemas.state import ArmState, OperatingState
+from shared.schemas.state import ArmState, CommandRejection, OperatingState
 from tests.services.robot_gateway.helpers import homed
 from tests.waiting import free_udp_port, wait_for
 
@@ -202,6 +202,8 @@ async def test_a_collision_found_while_two_arms_approach_stops_every_arm(
         stop_all(reason, fault=fault)
 
     monkeypatch.setattr(gateway, "stop_all", record)
+    published: list[CommandRejection] = []
+    monkeypatch.setattr(gateway, "emit_rejection", published.append)
 
     for k in range(1, len(s)):
         q1, q2 = plan.q1(s[k]), plan.q2(s[k])
@@ -223,6 +225,9 @@ async def test_a_collision_found_while_two_arms_approach_stops_every_arm(
     await wait_for(lambda: stops, "the collision stop")
     assert len(stops) == 1 and "would hit" in stops[0]
     assert "arm1/" in stops[0] and "arm2/" in stops[0]
+    # The refused setpoint is published: nobody else hears of a tick's rejection.
+    assert [(r.source, r.code) for r in published] == [("tick", "collision")]
+    assert published[0].arm in ("arm1", "arm2") and published[0].reason in stops[0]
 
     await wait_for(lambda: all(rt.source == "hold" for rt in (arm1, arm2, arm3)), "every arm holding")
     assert not arm3.sm.is_busy and abs(arm3.q_set[5] - target3[5]) > 0.5  # stopped on its way

@@ -15,9 +15,7 @@ from shared.errors import InvalidInput
 from shared.kinematics.chain import arm_joints_from_instrument_pose, nominal_shaft_direction
 from shared.kinematics.transforms import matrix_from_euler_zyx, transform_from
 
-needs_numba = pytest.mark.skipif(
-    not nb.AVAILABLE, reason="numba is not installed (pip install aramis[fast]): the compiled kernel is not built"
-)
+needs_numba = pytest.mark.skipif(not nb.AVAILABLE, reason="numba is not installed: the compiled kernel is not built")
 
 
 @pytest.fixture(scope="module")

@@ -1,0 +1,324 @@
+"""The whole-cell collision check of the control loop: one posture per arm, compiled (thesis 3.2, 3.5).
+
+:meth:`~shared.collision.models.CellCollisionModel.check` is the reference: it
+validates its input, accepts any subset of the arms, a scene and ignore lists,
+and vectorizes over the parts with NumPy. For one posture of four arms that
+costs ~0.3 ms, mostly in NumPy's per-call overhead on arrays of a few dozen
+numbers; the gateway runs the check on every moving setpoint of every arm
+every 3 ms, where that is half a core. :class:`CellChecker` runs the same check
+for the case the gateway needs -- every arm given, no scene, no ignore list --
+as one compiled loop (numba, :mod:`shared.collision._numba`): the frames of
+every arm (the modified-DH chain and the instrument of
+:meth:`~shared.collision.models._Chain.frames`), the boxes (centre and padded
+AABB as in :func:`~shared.collision.models._world_boxes`), the broad phase (arm
+AABBs, then the pair's box AABBs) and the separating-axis test
+(:func:`shared.collision._numba._sat`, the arithmetic of the NumPy test).
+
+* **Only the pairs of one arm.** ``check(q, instrument, arm=k)`` tests the
+  pairs with a part of arm ``k`` (its robot-robot pairs with every other arm and
+  its own self pairs), which is what an arm's new setpoint can change; the
+  pairs among the other arms were tested when their setpoints were. ``arm=None``
+  tests every pair, like the reference.
+* **Same decisions as the reference.** The formulas run in the same order
+  without ``fastmath``; only ``cos``/``sin`` may differ from NumPy's in the last
+  bit, which can flip a pair only within ~1e-15 m of contact, inside the
+  check's own 1 nm tolerance (touching counts as colliding). The tests compare
+  both on random and near-contact postures.
+* **Without numba** the kernel would run as slow Python, so the checker falls
+  back to the reference (same answer, NumPy speed).
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from shared.collision import _numba
+
+try:
+    import numba
+except ImportError:  # the checker then runs the NumPy reference (module docstring)
+    numba = None  # type: ignore[assignment]
+from shared.collision.models import BROAD_PAD, CellCollisionModel
+from shared.errors import InvalidInput
+
+FloatArray = NDArray[np.float64]
+IntArray = NDArray[np.intp]
+
+
+def _frames_into(
+    k: int,
+    q: FloatArray,
+    roll: float,
+    wrist: float,
+    a: FloatArray,
+    d: FloatArray,
+    ca: FloatArray,
+    sa: FloatArray,
+    sign: FloatArray,
+    offset: FloatArray,
+    R0: FloatArray,
+    p0: FloatArray,
+    shaft: FloatArray,
+    wlen: FloatArray,
+    out: FloatArray,
+) -> None:
+    """Frames 0..6 and W of arm ``k`` into ``out[k]`` (8, 4 columns x y z p, 3 components).
+
+    The operations of :meth:`~shared.collision.models._Chain.frames` in its order (thesis eq. A.1, 3.3.4).
+    """
+    x0, x1, x2 = R0[k, 0, 0], R0[k, 1, 0], R0[k, 2, 0]
+    y0, y1, y2 = R0[k, 0, 1], R0[k, 1, 1], R0[k, 2, 1]
+    z0, z1, z2 = R0[k, 0, 2], R0[k, 1, 2], R0[k, 2, 2]
+    p_0, p_1, p_2 = p0[k, 0], p0[k, 1], p0[k, 2]
+    f = out[k, 0]
+    f[0, 0], f[0, 1], f[0, 2] = x0, x1, x2
+    f[1, 0], f[1, 1], f[1, 2] = y0, y1, y2
+    f[2, 0], f[2, 1], f[2, 2] = z0, z1, z2
+    f[3, 0], f[3, 1], f[3, 2] = p_0, p_1, p_2
+    for i in range(6):
+        c_a, s_a = ca[k, i], sa[k, i]
+        # y and z turn about x by alpha_{i-1}; then Tx(a) Rz(theta) Tz(d)
+        ya0, ya1, ya2 = c_a * y0 + s_a * z0, c_a * y1 + s_a * z1, c_a * y2 + s_a * z2
+        z0, z1, z2 = c_a * z0 - s_a * y0, c_a * z1 - s_a * y1, c_a * z2 - s_a * y2
+        ai, di = a[k, i], d[k, i]
+        p_0, p_1, p_2 = p_0 + ai * x0, p_1 + ai * x1, p_2 + ai * x2
+        p_0, p_1, p_2 = p_0 + di * z0, p_1 + di * z1, p_2 + di * z2
+        th = sign[k, i] * q[k, i] + offset[k, i]
+        c, s = np.cos(th), np.sin(th)
+        nx0, nx1, nx2 = c * x0 + s * ya0, c * x1 + s * ya1, c * x2 + s * ya2
+        y0, y1, y2 = c * ya0 - s * x0, c * ya1 - s * x1, c * ya2 - s * x2
+        x0, x1, x2 = nx0, nx1, nx2
+        f = out[k, i + 1]
+        f[0, 0], f[0, 1], f[0, 2] = x0, x1, x2
+        f[1, 0], f[1, 1], f[1, 2] = y0, y1, y2
+        f[2, 0], f[2, 1], f[2, 2] = z0, z1, z2
+        f[3, 0], f[3, 1], f[3, 2] = p_0, p_1, p_2
+    # instrument: T_0_W = T_0_F Rz(roll) Tz(l) Ry(-pi/2) Rz(wrist) Tx(w)
+    cr, sr = np.cos(roll), np.sin(roll)
+    cb, sb = np.cos(wrist), np.sin(wrist)
+    yl0, yl1, yl2 = cr * y0 - sr * x0, cr * y1 - sr * x1, cr * y2 - sr * x2
+    xw0, xw1, xw2 = cb * z0 + sb * yl0, cb * z1 + sb * yl1, cb * z2 + sb * yl2
+    f = out[k, 7]
+    f[0, 0], f[0, 1], f[0, 2] = xw0, xw1, xw2
+    f[1, 0], f[1, 1], f[1, 2] = cb * yl0 - sb * z0, cb * yl1 - sb * z1, cb * yl2 - sb * z2
+    f[2, 0], f[2, 1], f[2, 2] = -(cr * x0 + sr * y0), -(cr * x1 + sr * y1), -(cr * x2 + sr * y2)
+    l_k, w_k = shaft[k], wlen[k]
+    f[3, 0] = p_0 + l_k * z0 + w_k * xw0
+    f[3, 1] = p_1 + l_k * z1 + w_k * xw1
+    f[3, 2] = p_2 + l_k * z2 + w_k * xw2
+
+
+def _cell_hits_py(
+    q: FloatArray,
+    roll: FloatArray,
+    wrist: FloatArray,
+    a: FloatArray,
+    d: FloatArray,
+    ca: FloatArray,
+    sa: FloatArray,
+    sign: FloatArray,
+    offset: FloatArray,
+    R0: FloatArray,
+    p0: FloatArray,
+    shaft: FloatArray,
+    wlen: FloatArray,
+    part_arm: IntArray,
+    part_frame: IntArray,
+    local_c: FloatArray,
+    half: FloatArray,
+    pad: float,
+    pair_i: IntArray,
+    pair_j: IntArray,
+    frames: FloatArray,
+    centre: FloatArray,
+    lo: FloatArray,
+    hi: FloatArray,
+    alo: FloatArray,
+    ahi: FloatArray,
+    R: FloatArray,
+    aR: FloatArray,
+    T: FloatArray,
+    out: IntArray,
+) -> int:
+    """Indices of the colliding pairs among ``pair_i``, ``pair_j`` into ``out``; returns how many."""
+    A = q.shape[0]
+    for k in range(A):
+        _frames(k, q, roll[k], wrist[k], a, d, ca, sa, sign, offset, R0, p0, shaft, wlen, frames)
+    for r in range(3):
+        for k in range(A):
+            alo[k, r] = np.inf
+            ahi[k, r] = -np.inf
+    for m in range(part_arm.shape[0]):
+        F = frames[part_arm[m], part_frame[m]]
+        c0, c1, c2 = local_c[m, 0], local_c[m, 1], local_c[m, 2]
+        h0, h1, h2 = half[m, 0], half[m, 1], half[m, 2]
+        k = part_arm[m]
+        for r in range(3):
+            x, y, z = F[0, r], F[1, r], F[2, r]
+            c = F[3, r] + c0 * x + c1 * y + c2 * z
+            e = h0 * abs(x) + h1 * abs(y) + h2 * abs(z) + pad
+            centre[m, r] = c
+            lo[m, r] = c - e
+            hi[m, r] = c + e
+            alo[k, r] = min(alo[k, r], c - e)
+            ahi[k, r] = max(ahi[k, r], c + e)
+    count = 0
+    for n in range(pair_i.shape[0]):
+        i, j = pair_i[n], pair_j[n]
+        ki, kj = part_arm[i], part_arm[j]
+        apart = False
+        for r in range(3):
+            # broad phase (thesis 3.2): the arms' AABBs, then the boxes' own
+            if not (alo[ki, r] <= ahi[kj, r] and alo[kj, r] <= ahi[ki, r]):
+                apart = True
+            elif not (lo[i, r] <= hi[j, r] and lo[j, r] <= hi[i, r]):
+                apart = True
+        if apart:
+            continue
+        if _numba._sat(
+            frames[ki, part_frame[i], :3],
+            centre[i],
+            half[i],
+            frames[kj, part_frame[j], :3],
+            centre[j],
+            half[j],
+            R,
+            aR,
+            T,
+        ):
+            out[count] = n
+            count += 1
+    return count
+
+
+_frames: Any
+_cell_hits: Any
+if numba is not None:
+    _frames = numba.njit(cache=True)(_frames_into)
+    _cell_hits = numba.njit(cache=True)(_cell_hits_py)
+else:
+    _frames = _frames_into
+    _cell_hits = _cell_hits_py
+
+
+class CellChecker:
+    """Compiled :meth:`CellCollisionModel.check` of every arm's posture, no scene (module docstring).
+
+    The buffers are allocated once; a checker is not safe to share between threads.
+    """
+
+    def __init__(self, model: CellCollisionModel) -> None:
+        self.model = model
+        chain, parts, pairs = model._chain, model._parts, model._pairs
+        self.arm_names = tuple(a.name for a in model.arms)
+        self._instrumented = tuple(a.instrument is not None for a in model.arms)
+        self._chain = tuple(
+            np.ascontiguousarray(x, dtype=np.float64)
+            for x in (
+                chain.a,
+                chain.d,
+                chain.ca,
+                chain.sa,
+                chain.sign,
+                chain.offset,
+                chain.R0,
+                chain.p0,
+                chain.l,
+                chain.w,
+            )
+        )
+        self._parts = (
+            np.ascontiguousarray(parts.arm, dtype=np.intp),
+            np.ascontiguousarray(parts.frame, dtype=np.intp),
+            np.ascontiguousarray(parts.centre, dtype=np.float64),
+            np.ascontiguousarray(parts.half, dtype=np.float64),
+        )
+        self.names = parts.names
+        A, P = len(model.arms), len(parts.names)
+        every = (np.ascontiguousarray(pairs.i), np.ascontiguousarray(pairs.j))
+        self._pairs: list[tuple[IntArray, IntArray]] = []
+        for k in range(A):
+            mine = (pairs.arm_i == k) | (pairs.arm_j == k)
+            self._pairs.append((np.ascontiguousarray(pairs.i[mine]), np.ascontiguousarray(pairs.j[mine])))
+        self._every = every
+        self._scratch = (
+            np.zeros((A, 8, 4, 3)),
+            np.zeros((P, 3)),
+            np.zeros((P, 3)),
+            np.zeros((P, 3)),
+            np.zeros((A, 3)),
+            np.zeros((A, 3)),
+            np.zeros((3, 3)),
+            np.zeros((3, 3)),
+            np.zeros(3),
+        )
+        self._out = np.zeros(max(len(every[0]), 1), dtype=np.intp)
+        self._q = np.zeros((A, 6))
+        self._roll = np.zeros(A)
+        self._wrist = np.zeros(A)
+        self.compiled = numba is not None
+        # compile now (or load numba's cache), not in the first control tick
+        self.check(self._q, np.zeros((A, 2)), None)
+
+    def index(self, arm: str) -> int:
+        """Position of ``arm`` in :attr:`arm_names` (NotFound naming ``arm``)."""
+        return self.model._arm_index(arm)
+
+    def check(self, q: ArrayLike, instrument: ArrayLike, arm: int | None = None) -> tuple[tuple[str, str], ...]:
+        """Colliding part pairs of the cell at one posture per arm, sorted like the reference's report.
+
+        q          : (A, 6) robot joints of every arm, rad, in :attr:`arm_names` order
+        instrument : (A, 2) roll and wrist of every arm's instrument, rad (ignored for an arm without one)
+        arm        : index of the arm whose pairs are tested, or None for every pair
+        """
+        qa = np.asarray(q, dtype=np.float64)
+        ia = np.asarray(instrument, dtype=np.float64)
+        A = len(self.arm_names)
+        if qa.shape != (A, 6):
+            raise InvalidInput(f"Expected q with shape ({A}, 6), got {qa.shape}", field="q")
+        if ia.shape != (A, 2):
+            raise InvalidInput(f"Expected instrument with shape ({A}, 2), got {ia.shape}", field="instrument")
+        if not (np.isfinite(qa).all() and np.isfinite(ia).all()):
+            raise InvalidInput("q or instrument contains NaN or infinite values", field="q")
+        pi, pj = self._every if arm is None else self._pairs[arm]
+        if not self.compiled:
+            return self._reference(qa, ia, arm)
+        self._q[...] = qa
+        self._roll[...] = ia[:, 0]
+        self._wrist[...] = ia[:, 1]
+        for k, has in enumerate(self._instrumented):
+            if not has:
+                self._roll[k] = self._wrist[k] = 0.0
+        n = int(
+            _cell_hits(
+                self._q,
+                self._roll,
+                self._wrist,
+                *self._chain,
+                *self._parts,
+                BROAD_PAD,
+                pi,
+                pj,
+                *self._scratch,
+                self._out,
+            )
+        )
+        names = self.names
+        return tuple(sorted((names[pi[m]], names[pj[m]]) for m in self._out[:n]))
+
+    def _reference(self, q: FloatArray, inst: FloatArray, arm: int | None) -> tuple[tuple[str, str], ...]:
+        postures = {
+            name: (q[k], np.array([inst[k, 0], inst[k, 1], 0.0]) if self._instrumented[k] else None)
+            for k, name in enumerate(self.arm_names)
+        }
+        pairs = self.model.check(postures).pairs
+        if arm is None:
+            return pairs
+        prefix = self.arm_names[arm] + "/"
+        return tuple(p for p in pairs if p[0].startswith(prefix) or p[1].startswith(prefix))
+
+
+__all__ = ["CellChecker"]
