@@ -51,9 +51,14 @@ Choices the thesis and the issue leave open, and why:
   ``stream_timeout``) is a controlled stop, wherever the filter was heading.
 * **servo_cp / move_cp** take the pose of the virtual instrument point V in
   frame 0, solve trocar and IK nearest the current setpoint (and the current
-  roll) and go the servo_jp / move_jp way with the robot joints; the
-  instrument joints become the target of the wheels (see
-  :mod:`services.robot_gateway.instrument`). A pose the chain cannot take is
+  roll) and go the servo_jp / move_jp way with the robot joints. For
+  servo_cp the instrument joints become the target of the wheels (see
+  :mod:`services.robot_gateway.instrument`). move_cp (and home) moves them
+  in step with the arm: a JointMove of the four instrument joints (limits
+  from the wheel velocity, ``INSTRUMENT_RAMP`` to reach it) and the arm's
+  JointMove stretched to at least its duration (``min_duration``), sampled
+  at the same time every tick, so the tip goes where both take it together.
+  A stop or pause stops the instrument too; resume continues both. A pose the chain cannot take is
   422 naming ``pose`` (``jaw`` for a jaw outside its limits); an arm without an
   instrument is 409. The solve (~0.9 ms on the development machine) runs on
   the event loop in the command: a third of a control period, once per
@@ -134,6 +139,9 @@ PATH_CHECK_SPACING = 0.02
 CP_DECIMATION = 2
 #: A setpoint velocity below this (rad/s) counts as standing still.
 AT_REST = 1e-9
+#: The instrument joints of a move reach their speed in this time (s): the drives accelerate their
+#: wheels at up to ~500 rad/s² (small DC servos, thesis 2.6), 6 rad/s in 20 ms is 300 rad/s².
+INSTRUMENT_RAMP = 0.02
 
 _WRITING = (OperatingState.ENABLED, OperatingState.PAUSED)
 
@@ -229,6 +237,12 @@ class ArmRuntime:
         self.guard = SetpointGuard(config.robot.joint_limits, self.v_max, self.a_max, self.period)
         self.sm = ArmStateMachine(self.name)
         self.channel = channel
+        if channel is not None:
+            # instrument joint limits that keep every wheel within its velocity: the finger wheels
+            # turn at yaw +- jaw/2 (services.robot_gateway.adapters.base.wheels_from_instrument_joints)
+            w = channel.config.max_wheel_velocity
+            self._inst_v = np.array([w, w, 0.5 * w, w])
+            self._inst_a = self._inst_v / INSTRUMENT_RAMP
         n = self.guard.n
         self._tracker = TrackingFilter(np.zeros(n), self.v_max, self.a_max, self.period)
         self.T_0_F: FloatArray | None = None
@@ -248,8 +262,11 @@ class ArmRuntime:
         self._profile: JointMove | StopProfile | None = None
         self._profile_t = 0.0
         self._move_target: FloatArray | None = None
+        self._inst_move: JointMove | None = None  # the instrument's part of the running move
+        self._inst_target: FloatArray | None = None
         self._homing = False  # the running move is the homing move
         self._resume_target: FloatArray | None = None  # target of a move suspended by pause
+        self._resume_instrument: FloatArray | None = None
         self._resume_homing = False
         self._fault_after_stop: str | None = None
         self._idle = asyncio.Event()  # set while the source is HOLD
@@ -491,6 +508,8 @@ class ArmRuntime:
             self._profile_t += self.period
             t = min(self._profile_t, profile.duration)
             q, _ = profile.sample(t)
+            if src is Source.MOVE and self._inst_move is not None and self.channel is not None:
+                self.channel.target = self._inst_move.sample(min(self._profile_t, self._inst_move.duration))[0]
             return np.asarray(q, dtype=np.float64), self._profile_t >= profile.duration
         if np.any(np.abs(self.v_set) > self.a_max * self.period):
             # Repeating the setpoint would decelerate beyond the limit in one cycle: brake instead.
@@ -500,8 +519,13 @@ class ArmRuntime:
 
     def _finish_source(self) -> None:
         was = self.source
+        instrument = self._inst_target if was is Source.MOVE and self._inst_move is not None else None
         self._set_source(Source.HOLD)
         self._profile = None
+        if instrument is not None and self.channel is not None:
+            # ends together with the arm unless a jaw command moved it during the checks: then the rest
+            # of its way goes at the wheels' rate limit
+            self.channel.target = instrument.copy()
         if was is Source.MOVE:
             if self._homing:
                 self.sm.set_homed(True)
@@ -512,6 +536,8 @@ class ArmRuntime:
 
     def _set_source(self, source: Source) -> None:
         self.source = source
+        if source is not Source.MOVE:
+            self._inst_move = None
         if source is Source.HOLD:
             self._idle.set()
         else:
@@ -523,6 +549,9 @@ class ArmRuntime:
             self._homing = False
             if self.sm.state is OperatingState.ENABLED:
                 self.sm.set_busy(False)
+            if self._inst_move is not None and self.channel is not None:
+                self.channel.hold()  # the instrument stops with the arm (its drives brake in ~10 ms)
+        self._inst_move = None
         self._stream_q = None
         if np.any(np.abs(self.v_set) > AT_REST):
             self._profile = StopProfile(self.q_set, self.v_set, self.a_max)
@@ -663,6 +692,7 @@ class ArmRuntime:
             target = None
             if self.source is Source.MOVE and isinstance(self._profile, JointMove):
                 target, self._resume_homing = self._move_target, self._homing
+                self._resume_instrument = self._inst_target if self._inst_move is not None else None
             busy = self.sm.is_busy
             self._controlled_stop()
             if target is not None and busy:
@@ -681,12 +711,14 @@ class ArmRuntime:
                 self.sm.resume()
                 return
             await self._wait_idle()
-            move = await self._plan_move(target)
+            instrument = self._resume_instrument
+            move = await self._plan_move(target, instrument)
             if self.sm.state is not OperatingState.PAUSED:
                 raise StateConflict(f"arm {self.name}: the state changed during the check", field="state")
             self._resume_target = None
+            self._resume_instrument = None
             self.sm.resume()
-            self._start_move(move, target, homing=self._resume_homing)
+            self._start_move(move, target, homing=self._resume_homing, instrument=instrument)
 
     async def home(self) -> None:
         """Move to the home posture (needs ENABLED, not homed); sets ``is_homed`` when it arrives."""
@@ -700,12 +732,10 @@ class ArmRuntime:
             rejection = self.guard.check_static(target)
             if rejection is not None:
                 raise refusal_error(rejection)
-            move = await self._plan_move(target)
+            move = await self._plan_move(target, self.home_instrument)
             if self.sm.state is not OperatingState.ENABLED:
                 raise StateConflict(f"arm {self.name}: the state changed during the check", field="state")
-            self._start_move(move, target, homing=True)
-            if self.channel is not None and self.home_instrument is not None:
-                self.channel.target = self.home_instrument.copy()
+            self._start_move(move, target, homing=True, instrument=self.home_instrument)
 
     async def reset(self) -> None:
         """Clear the controller's alarm and the latched FAULT (-> DISABLED); never moves."""
@@ -787,7 +817,7 @@ class ArmRuntime:
     async def move_jp(self, q: ArrayLike, *, instrument: FloatArray | None = None) -> None:
         """Move to the joint target ``q`` (JointMove from rest); ``is_busy`` until it arrives.
 
-        instrument : (4,) roll, wrist, yaw, jaw the instrument heads for when the move starts (move_cp), rad
+        instrument : (4,) roll, wrist, yaw, jaw the instrument moves to in the same time (move_cp), rad
         """
         async with self._command_lock:
             refusal = self.sm.motion_refusal()
@@ -799,13 +829,12 @@ class ArmRuntime:
                 raise refusal_error(rejection)
             await self._refuse_if_moving()
             target = np.array(q, dtype=np.float64)
-            move = await self._plan_move(target)
+            inst = None if instrument is None else np.array(instrument, dtype=np.float64)
+            move = await self._plan_move(target, inst)
             refusal = self.sm.motion_refusal()
             if refusal is not None:
                 raise refusal_error(refusal)
-            self._start_move(move, target, homing=False)
-            if instrument is not None and self.channel is not None:
-                self.channel.target = np.array(instrument, dtype=np.float64)
+            self._start_move(move, target, homing=False, instrument=inst)
 
     async def _refuse_if_moving(self) -> None:
         """StateConflict while a move or a stop runs or a stream moves the arm; waits out a last step."""
@@ -820,10 +849,21 @@ class ArmRuntime:
             await asyncio.sleep(self.period)
         raise StateConflict(f"arm {self.name}: a motion is running ({self.source.value}); hold first", field="state")
 
-    async def _plan_move(self, target: FloatArray) -> JointMove:
-        """The move from the current setpoint to ``target``, its target and path collision checked."""
+    def _instrument_move(self, instrument: FloatArray | None, min_duration: float = 0.0) -> JointMove | None:
+        """The instrument's move from its setpoint to ``instrument`` (None without one)."""
+        if instrument is None or self.channel is None:
+            return None
+        return JointMove(self.channel.joints_set, instrument, self._inst_v, self._inst_a, min_duration=min_duration)
+
+    async def _plan_move(self, target: FloatArray, instrument: FloatArray | None = None) -> JointMove:
+        """The move from the current setpoint to ``target``, its target and path collision checked.
+
+        With ``instrument`` the move lasts at least as long as the instrument's to it, so both end together.
+        """
         q0 = self.q_set.copy()
-        move = JointMove(q0, target, self.v_max, self.a_max)
+        inst_move = self._instrument_move(instrument)
+        stretch = 0.0 if inst_move is None else inst_move.duration
+        move = JointMove(q0, target, self.v_max, self.a_max, min_duration=stretch)
         if self.link.collision_enabled:
             rejection = self.link.collides(self.name, target)
             if rejection is None:
@@ -837,10 +877,15 @@ class ArmRuntime:
             raise StateConflict(f"arm {self.name}: the arm moved during the check; try again", field="state")
         return move
 
-    def _start_move(self, move: JointMove, target: FloatArray, *, homing: bool) -> None:
+    def _start_move(
+        self, move: JointMove, target: FloatArray, *, homing: bool, instrument: FloatArray | None = None
+    ) -> None:
         self._profile = move
         self._profile_t = 0.0
         self._move_target = target
+        # from where the instrument is now (a jaw command may have moved it during the checks)
+        self._inst_move = self._instrument_move(instrument, move.duration)
+        self._inst_target = None if instrument is None else instrument.copy()
         self._homing = homing
         self._stream_q = None
         self.sm.set_busy(True)

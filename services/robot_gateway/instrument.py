@@ -24,8 +24,10 @@ Choices the thesis and the issue leave open, and why:
   The drives filter and limit again on their own (thesis 2.6: small DC
   servos); the gateway only keeps a jump (an ``open`` command, a servo_cp with
   a new roll) from reaching the drive as a step, which it would execute at its
-  own limit. The instrument joints are not synchronized with the robot's move:
-  they are faster (6 rad/s) than the arm joints and take little time.
+  own limit. A ``move_cp`` (and ``home``) moves the instrument joints along a
+  :class:`~services.robot_gateway.core.motion.JointMove` that ends together
+  with the arm's (the arm's runtime sets the target every cycle), so the rate
+  limit does not bind there.
 * **Without a drive node, or in simulation only**, the instrument joints follow
   the setpoint: nothing reports anything else.
 * **The force offset is the mean of the last 50 ms of gauge readings**

@@ -110,12 +110,15 @@ class JointMove:
 
     Every joint starts and ends together (the slowest joint sets the duration;
     the others are scaled, see the module docstring). ``duration`` is 0 for a
-    move of zero length.
+    move of zero length; ``min_duration`` (s) stretches a shorter move, so that
+    it ends together with another one (the instrument's, in ``move_cp``).
     """
 
     __slots__ = ("_acc", "_lo", "_sign", "_t_acc", "_up", "_v_peak", "duration", "q0", "q1")
 
-    def __init__(self, q0: ArrayLike, q1: ArrayLike, v_max: ArrayLike, a_max: ArrayLike) -> None:
+    def __init__(
+        self, q0: ArrayLike, q1: ArrayLike, v_max: ArrayLike, a_max: ArrayLike, *, min_duration: float = 0.0
+    ) -> None:
         start = _vector(q0, "q0")
         n = start.shape[0]
         target = _vector(q1, "q1", n)
@@ -125,7 +128,14 @@ class JointMove:
         dist = np.abs(delta)
         # per joint alone: triangle if it never reaches v_max (D <= v²/a), else trapezoid
         t_joint = np.where(dist <= v * v / a, 2.0 * np.sqrt(dist / a), dist / v + v / a)
-        T = float(np.max(t_joint))
+        # a longer move than the slowest joint needs (to end together with another move) keeps every
+        # joint within its limits: the triangle's 4D/T² and the trapezoid's v/(T - D/v) only fall with T
+        stretch = float(min_duration)
+        if not (math.isfinite(stretch) and stretch >= 0.0):
+            raise InvalidInput(
+                f"min_duration must be a finite number of seconds >= 0, got {stretch}", field="min_duration"
+            )
+        T = max(float(np.max(t_joint)), stretch)
         self.q0: FloatArray = start
         self.q1: FloatArray = target
         self.duration: float = T

@@ -30,7 +30,7 @@ from shared import topics
 from shared.bus import Bus, _connect_client
 from shared.cell import arm_kinematics, load_cell
 from shared.errors import InvalidInput, KinematicsError, StateConflict
-from shared.kinematics.chain import straight_instrument_pose
+from shared.kinematics.chain import arm_joints_from_instrument_pose, straight_instrument_pose
 from shared.schemas.geometry import Pose
 from shared.schemas.samples import ArmJointSample, ArmPoseSample, ForceSample
 from shared.schemas.state import CommandRejection, OperatingState
@@ -196,6 +196,51 @@ async def test_move_cp_reaches_the_pose_and_measured_cp_reports_it(sim: Simulate
     np.testing.assert_allclose(flange, wrist - 0.45 * shaft, atol=1e-4)
     jaw = instrument_joints_from_wheels(sim.drives["arm1"].wheels)[3]
     assert abs(jaw - 0.7) < 1e-3
+
+
+async def test_move_cp_moves_the_instrument_joints_in_step_with_the_arm(sim: SimulatedCell, gateway: Gateway) -> None:
+    """5 mm deeper and the shaft rolled by 3 rad: the roll alone needs 0.5 s at the wheels' 6 rad/s."""
+    rt = await homed(gateway)
+    ch = rt.channel
+    assert ch is not None
+    kin = arm_kinematics(sim.cell, "arm1")
+    target = straight_instrument_pose(kin, depth=0.075)
+    c, s_ = np.cos(-3.0), np.sin(-3.0)
+    target[:3, :3] = target[:3, :3] @ np.array([[1.0, 0.0, 0.0], [0.0, c, -s_], [0.0, s_, c]])
+    # the test's own solve: the roll lands on the instrument, the robot joints move for the depth
+    sol = arm_joints_from_instrument_pose(kin, target, q_ref=rt.q_set, roll_hint=float(ch.joints_set[0]))
+    inst_target = np.array([*sol.instrument_joints[:3], ch.target[3]])
+    q_target = sol.q
+    start_inst = ch.joints_set.copy()
+    wheel_v = sim.cell.arm("arm1").instrument.max_wheel_velocity  # type: ignore[union-attr]
+    trace: list[tuple[np.ndarray, np.ndarray]] = []
+    step = ch.step
+
+    def recording(now: float) -> Any:
+        out = step(now)
+        trace.append((rt.q_set.copy(), ch.joints_set.copy()))
+        return out
+
+    ch.step = recording  # type: ignore[method-assign]
+    await rt.move_cp(target)
+    await wait_for(lambda: not rt.sm.is_busy, "the move")
+    await wait_for(lambda: bool(np.allclose(ch.joints_set, inst_target, atol=1e-6)), "the instrument on its target")
+    await ticks(rt, 3)
+    q = np.array([t[0] for t in trace])
+    inst = np.array([t[1] for t in trace])
+    moving_q = np.flatnonzero(np.any(np.abs(np.diff(q, axis=0)) > 0, axis=1))
+    moving_i = np.flatnonzero(np.any(np.abs(np.diff(inst, axis=0)) > 0, axis=1))
+    assert moving_q.size and moving_i.size
+    # both start and end within a control cycle of each other
+    assert abs(int(moving_q[0]) - int(moving_i[0])) <= 1
+    assert abs(int(moving_q[-1]) - int(moving_i[-1])) <= 1
+    np.testing.assert_allclose(q[-1], q_target, atol=1e-6)
+    np.testing.assert_allclose(inst[-1], inst_target, atol=1e-6)
+    # the robot's part was stretched to the instrument's time: the roll never ran at the wheels' limit
+    roll_rate = np.abs(np.diff(inst[:, 0])) / PERIOD
+    assert np.max(roll_rate) <= wheel_v * (1 + 1e-9)
+    duration = (moving_i[-1] - moving_i[0] + 1) * PERIOD
+    assert duration >= abs(inst_target[0] - start_inst[0]) / wheel_v
 
 
 async def test_servo_cp_streams_small_pose_steps(sim: SimulatedCell, streaming: Gateway) -> None:

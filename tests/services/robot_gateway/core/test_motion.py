@@ -322,3 +322,31 @@ def test_bad_stops_raise(args: tuple[object, ...], field: str) -> None:
     with pytest.raises(InvalidInput) as info:
         StopProfile(*args)  # type: ignore[arg-type]
     assert info.value.field == field
+
+
+def test_a_stretched_move_ends_at_min_duration_within_every_limit() -> None:
+    v_max, a_max = np.array([1.0, 2.0]), np.array([2.0, 5.0])
+    q0, q1 = np.array([0.0, 1.0]), np.array([0.5, -1.0])
+    short = JointMove(q0, q1, v_max, a_max)
+    move = JointMove(q0, q1, v_max, a_max, min_duration=3.0 * short.duration)
+    assert move.duration == pytest.approx(3.0 * short.duration)
+    dt = 1e-3
+    t = np.arange(0.0, move.duration + dt, dt)
+    q = np.array([move.sample(float(x))[0] for x in t])
+    np.testing.assert_allclose(q[0], q0)
+    np.testing.assert_allclose(q[-1], q1)
+    v = np.diff(q, axis=0) / dt
+    a = np.diff(v, axis=0) / dt
+    assert np.all(np.abs(v) <= v_max * (1 + 1e-9))
+    assert np.all(np.abs(a) <= a_max * (1 + 1e-6))
+    # stretched, it is slower than the time-optimal move everywhere it can be compared
+    assert np.max(np.abs(v[:, 1])) < 0.99 * v_max[1]
+    # a min_duration below the time-optimal one changes nothing
+    assert JointMove(q0, q1, v_max, a_max, min_duration=0.5 * short.duration).duration == short.duration
+
+
+@pytest.mark.parametrize("bad", [-1.0, float("nan"), float("inf")])
+def test_a_bad_min_duration_is_refused(bad: float) -> None:
+    with pytest.raises(InvalidInput) as info:
+        JointMove([0.0], [1.0], [1.0], [1.0], min_duration=bad)
+    assert info.value.field == "min_duration"
