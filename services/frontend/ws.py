@@ -22,8 +22,9 @@ async def health(websocket: WebSocket) -> None:
             await websocket.send_json({"data": board.snapshot()})
             board.changed.clear()
             # Wake early on a change, but send at least once a second so ages stay current.
-            with contextlib.suppress(TimeoutError):
-                await asyncio.wait_for(board.changed.wait(), timeout=1.0)
+            with contextlib.suppress(TimeoutError):  # asyncio.timeout keeps a cancel (wait_for may not)
+                async with asyncio.timeout(1.0):
+                    await board.changed.wait()
             await asyncio.sleep(1.0 / MAX_RATE_HZ)
     except WebSocketDisconnect:
         return

@@ -31,6 +31,7 @@ from pydantic import BaseModel, ConfigDict, Field
 from services.robot_gateway.arm import ArmRuntime
 from services.robot_gateway.commands import CartesianCommand, JawCommand, TareCommand
 from services.robot_gateway.gateway import Gateway
+from services.robot_gateway.online import OnlinePublic, OnlineStart, OnlineStop
 
 router = APIRouter(prefix="/api", tags=["robot gateway"])
 ws_router = APIRouter()
@@ -265,6 +266,25 @@ async def stop_all(gateway: GatewayDep) -> dict[str, Any]:
     gateway.stop_all("stop requested through the API")
     data = [_public(rt) for rt in gateway.arms.values()]
     return {"data": data, "count": len(data)}
+
+
+@router.get("/online", response_model=OnlinePublic, summary="Whether online control runs, and its recording")
+async def get_online(gateway: GatewayDep) -> dict[str, Any]:
+    return gateway.online.public()
+
+
+@router.post(
+    "/online/start",
+    response_model=OnlinePublic,
+    summary="Start online control: enable and home the program's arms; with write_data, record a data set",
+)
+async def start_online(body: OnlineStart, gateway: GatewayDep) -> dict[str, Any]:
+    return await gateway.online.start(body)
+
+
+@router.post("/online/stop", response_model=OnlinePublic, summary="Stop online control and its recording")
+async def stop_online(gateway: GatewayDep, body: OnlineStop | None = None) -> dict[str, Any]:
+    return await gateway.online.stop(body or OnlineStop())
 
 
 @router.get("/switches", response_model=SwitchesPublic, summary="Foot switch states")

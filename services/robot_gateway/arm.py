@@ -898,5 +898,6 @@ class ArmRuntime:
             remaining = deadline - asyncio.get_running_loop().time()
             if remaining <= 0:
                 raise HardwareError(f"arm {self.name}: the controlled stop did not end", field="state")
-            with contextlib.suppress(TimeoutError):
-                await asyncio.wait_for(self._idle.wait(), min(remaining, 0.1))
+            with contextlib.suppress(TimeoutError):  # asyncio.timeout keeps a cancel (wait_for may not)
+                async with asyncio.timeout(min(remaining, 0.1)):
+                    await self._idle.wait()

@@ -84,6 +84,7 @@ from services.robot_gateway.arm import ArmRuntime, SetpointRejected
 from services.robot_gateway.commands import StreamHold, StreamServoCp, StreamServoJp, stream_command_adapter
 from services.robot_gateway.core.checks import Rejection
 from services.robot_gateway.instrument import InstrumentChannel
+from services.robot_gateway.online import OnlineControl
 from services.robot_gateway.settings import GatewaySettings
 from shared import topics
 from shared.bus import Bus
@@ -194,6 +195,7 @@ class Gateway:
         self.published = 0
         self.dropped = 0
         self.states: dict[str, ArmState] = {}
+        self.online = OnlineControl(self)
 
     def _robot_adapter(self, arm: ArmConfig, home: FloatArray | None) -> RobotInterface:
         protocol = arm.controller.protocol
@@ -236,6 +238,7 @@ class Gateway:
 
     async def stop(self) -> None:
         """Controlled stop of every arm, leave the real-time modes, shut every interface down."""
+        await self.online.shutdown()
         for sub in self._subscriptions:
             with contextlib.suppress(nats.errors.Error):
                 await sub.unsubscribe()
@@ -479,4 +482,5 @@ class Gateway:
             "collision": self.collision_enabled,
             "last_stop": self.last_stop,
             "last_tare": self.last_tare,
+            "online": self.online.public(),
         }

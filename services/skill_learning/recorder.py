@@ -314,8 +314,12 @@ class Recorder:
             if self._first_pending is not None and self._writing is None:
                 timeout = min(timeout, max(0.001, self._first_pending + self.commit_interval - now))
             self._arrival.clear()
+            # asyncio.timeout, not wait_for: on Python 3.11 wait_for swallows a cancel that
+            # arrives as the event is set, and with messages arriving all the time the
+            # service's shutdown then waits for this loop forever
             with contextlib.suppress(TimeoutError):
-                await asyncio.wait_for(self._arrival.wait(), timeout=timeout)
+                async with asyncio.timeout(timeout):
+                    await self._arrival.wait()
         async with self._lock:
             msgs, self._arrived = self._arrived, []
             self._take_all(msgs)

@@ -8,7 +8,11 @@ Lifecycle:
   (:class:`DeviceFault` if the drive reports a latched fault instead);
 * ``deactivate`` sends DISABLE; ``shutdown`` deactivates and closes the bus.
 
-Loop contract: ``write`` sends one command frame per call and nothing at all if
+Loop contract: ``write`` sends the command frame when it differs from the last
+one sent, and an unchanged one again once ``keepalive`` (20 ms) has passed, so
+the drive's 100 ms watchdog sees a holding gateway five times over while a
+holding instrument costs the bus 50 frames a second instead of 333 (what an
+RPDO with an event timer does on a CANopen drive). It sends nothing at all if
 the interface is not ACTIVE (``NOT_ACTIVE``), the wheels are not four finite
 angles within the wire range (``INVALID``), the drive reports a fault
 (``FAULT``) or the node is bus-off (``DISCONNECTED``). ``read`` returns the newest
@@ -44,6 +48,9 @@ from shared.wire.can_frames import (
     encode_drive_control,
 )
 
+#: An unchanged command is sent again after this long, s (module docstring).
+KEEPALIVE = 0.02
+
 
 class CanInstrumentAdapter(CanAdapter):
     """Drive wheels of one instrument on the CAN bus."""
@@ -58,6 +65,10 @@ class CanInstrumentAdapter(CanAdapter):
         self._fresh = False
         self._drive: DriveStatus | None = None
         self.fault: str | None = None
+        self.keepalive = KEEPALIVE
+        self._sent: Frame | None = None  # the last command frame on the bus, and when (loop time)
+        self._sent_at = 0.0
+        self.frames_sent = 0
         self.rejected = 0
 
     @classmethod
@@ -109,6 +120,7 @@ class CanInstrumentAdapter(CanAdapter):
         status = decode_drive_status(reply, self.node_id)
         if status.faulted:
             raise DeviceFault(f"{self.name}: drive refused enable: {describe_drive_status(status)}")
+        self._sent = None  # the first command after enable goes out whatever it holds
         self._lifecycle = Lifecycle.ACTIVE
 
     def _answers_enable(self, frame: Frame) -> bool:
@@ -165,7 +177,13 @@ class CanInstrumentAdapter(CanAdapter):
             frame = encode_drive_command(self.node_id, w.tolist())
         except InvalidInput:
             return Status.INVALID
-        return Status.OK if self._send(frame) else Status.DISCONNECTED
+        if frame == self._sent and t - self._sent_at < self.keepalive:
+            return Status.OK
+        if not self._send(frame):
+            return Status.DISCONNECTED
+        self._sent, self._sent_at = frame, t
+        self.frames_sent += 1
+        return Status.OK
 
     def read(self, t: float, dt: float) -> InstrumentReading:
         r = self._reading

@@ -62,7 +62,7 @@ async def drive_until(a: CanInstrumentAdapter, wheels: list[float], done: Callab
     """The control loop: write every 5 ms (well inside the 100 ms watchdog) until ``done``."""
     deadline = time.monotonic() + 5.0
     while not done():
-        assert a.write(0.0, 0.005, np.array(wheels)) == Status.OK
+        assert a.write(time.monotonic(), 0.005, np.array(wheels)) == Status.OK
         if time.monotonic() > deadline:
             raise AssertionError(f"timed out waiting for {what}")
         await asyncio.sleep(0.005)
@@ -93,6 +93,48 @@ async def test_instrument_startup_streaming_and_shutdown(bus: CanBusConfig, driv
     await a.shutdown()
     assert a.lifecycle == Lifecycle.FINALIZED
     assert not drives.enabled  # shutdown disabled the drive
+
+
+async def test_instrument_commands_go_out_on_change_and_as_keepalive(
+    instrument: CanInstrumentAdapter, drives: InstrumentDrives
+) -> None:
+    """On the adapter's own clock (the t of write): a changed command at once, the same one every 20 ms."""
+    a = instrument
+    await a.activate()
+    sent0, received0 = a.frames_sent, drives.commands
+    hold = np.array([0.1, 0.0, 0.0, 0.0])
+    # 100 ms of holding at 3 ms: the first write and then one every keepalive
+    for k in range(34):
+        assert a.write(1.0 + 0.003 * k, 0.003, hold) == Status.OK
+    held = a.frames_sent - sent0
+    assert held == 1 + int(0.003 * 33 // a.keepalive)
+    # every write that changes the command goes out
+    for k in range(10):
+        assert a.write(1.2 + 0.003 * k, 0.003, hold + 0.001 * (k + 1)) == Status.OK
+    assert a.frames_sent - sent0 == held + 10
+    await wait_for(lambda: drives.commands - received0 == held + 10, "the frames at the drive")
+    # after a new enable the first command goes out whatever it holds
+    await a.deactivate()
+    await a.activate()
+    last = hold + 0.01
+    before = a.frames_sent
+    assert a.write(1.23, 0.003, last) == Status.OK
+    assert a.frames_sent == before + 1
+
+
+async def test_a_holding_adapter_keeps_the_drive_watchdog_fed(
+    instrument: CanInstrumentAdapter, drives: InstrumentDrives
+) -> None:
+    """A constant command written every 3 ms for 0.5 s (5 watchdog periods) on the loop's clock."""
+    a = instrument
+    await a.activate()
+    loop = asyncio.get_running_loop()
+    end = loop.time() + 0.5
+    while loop.time() < end:
+        assert a.write(loop.time(), 0.003, np.zeros(4)) == Status.OK
+        await asyncio.sleep(0.003)
+    assert drives.enabled and a.fault is None
+    assert a.read(0, 0).status is not Status.FAULT
 
 
 async def test_instrument_configure_without_drive_times_out(bus: CanBusConfig) -> None:

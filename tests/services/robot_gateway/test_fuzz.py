@@ -58,14 +58,23 @@ WIRE = 1e-6
 
 
 class Recorder:
-    """Every joint command one simulated controller applied, in order."""
+    """Every joint command one simulated controller applied, in order, with its change.
+
+    The change is taken against the servo's command just before, not against the
+    previous datagram: a servo-off (an emergency stop, an alarm) resets the
+    command to where the joints stopped, and a new session starts from there.
+    """
 
     def __init__(self, ctl: MelfaController) -> None:
         self.received: list[np.ndarray] = []
-        original = ctl.servo.set_command
+        self.steps: list[np.ndarray] = []
+        servo = ctl.servo
+        original = servo.set_command
 
         def set_command(q_cmd: np.ndarray) -> None:
-            self.received.append(np.array(q_cmd, dtype=np.float64))
+            q = np.array(q_cmd, dtype=np.float64)
+            self.received.append(q)
+            self.steps.append(np.abs(q - servo.command))
             original(q_cmd)
 
         ctl.servo.set_command = set_command  # type: ignore[method-assign]
@@ -212,11 +221,11 @@ def assert_safe(cell_config: CellConfig, cell: Cell) -> None:
             assert np.all(q >= limits[:, 0] - WIRE) and np.all(q <= limits[:, 1] + WIRE), (
                 f"{name}: setpoint {i} outside the joint limits: {q}"
             )
-        if len(received) > 1:
-            dq = np.abs(np.diff(np.asarray(received), axis=0))
+        if rec.steps:
+            dq = np.asarray(rec.steps)
             worst = int(np.argmax(np.max(dq / step, axis=1)))
             assert np.all(dq <= step + WIRE), (
-                f"{name}: setpoints {worst} -> {worst + 1} step {dq[worst]} beyond v_max dt {step}"
+                f"{name}: setpoint {worst} steps {dq[worst]} from the command before, beyond v_max dt {step}"
             )
         ctl = cell.sim.controllers[name]
         limit_alarms = [e for e in ctl.log.events("alarm") if e.message.startswith(str(int(MelfaError.JOINT_LIMIT)))]

@@ -1,0 +1,182 @@
+"""Online control: start and stop a program's arms, recording with "Write Data" (thesis 3.4.1).
+
+The online GUI of the thesis (fig. 3.19) selects a program (which arms, which
+master drives which arm), options, and with the check box *Write Data* and a
+name, a data set that records "all parameters of the system (postures,
+forces, switch states etc.)" while online control runs. Pressing *Start*
+starts the real-time interface of the program's robots and moves them "into
+the situs"; the foot switch then connects the masters (the haptics service).
+
+Here :class:`OnlineControl` is that start and stop on the gateway:
+
+* **start** (``POST /api/online/start``, :class:`OnlineStart`): every arm
+  of the program must be DISABLED or ENABLED (a FAULT is reset first, by the
+  operator: 409 naming ``arms``). With ``write_data`` the recorder
+  (``services.skill_learning``) is asked first, over ``topics.RECORDING_START``,
+  so that the data set holds the start itself; a refusal (the name is taken, a
+  recording runs) or no recorder on the bus is the error of the start, and no
+  arm moves. Then each arm is enabled and homed (the home posture is the
+  instruments' initial posture in the situs, thesis 3.4.1 step 2). If an arm
+  fails, the arms already started are stopped under control and the
+  recording is stopped: a start is all or nothing.
+* **stop** (``POST /api/online/stop``): a controlled stop of the program's
+  arms (they stay ENABLED and hold; disable is the arms' own command), then
+  the recording is stopped, waiting until the recorder has stored every
+  sample (``RecordingStop.wait``).
+* Stopping the gateway with online control running stops its recording too.
+
+The data set's ``program`` is the program's name and its ``notes`` list the
+arms, so a replay knows what was connected.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from typing import TYPE_CHECKING, Any
+
+from pydantic import BaseModel, ConfigDict, Field
+
+from shared import topics
+from shared.errors import AramisError, InvalidInput, StateConflict
+from shared.schemas.samples import RecordingStart, RecordingStatus, RecordingStop
+from shared.schemas.state import OperatingState
+
+if TYPE_CHECKING:
+    from services.robot_gateway.gateway import Gateway
+
+log = logging.getLogger("aramis.gateway.online")
+
+#: Seconds the recorder has to answer a start (it opens a data set in the store).
+START_TIMEOUT = 5.0
+
+
+class OnlineStart(BaseModel):
+    """The online GUI's settings when *Start* is pressed (thesis 3.4.1, fig. 3.19)."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    program: str = Field(default="", max_length=200, description="program name, e.g. '2 arms: manual'")
+    arms: list[str] | None = Field(default=None, description="arms the program starts; default: every arm")
+    write_data: bool = Field(default=False, description="record everything into a new data set")
+    dataset: str | None = Field(default=None, max_length=200, description="name of the data set (with write_data)")
+    operator: str = Field(default="", max_length=200)
+    notes: str = Field(default="")
+
+
+class OnlineStop(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+
+    wait: float = Field(default=10.0, ge=0.0, le=120.0, description="s the recorder may take to store every sample")
+
+
+class OnlinePublic(BaseModel):
+    """Whether online control runs, with what, and its recording."""
+
+    running: bool
+    program: str | None = None
+    arms: list[str] = Field(default_factory=list)
+    started: float | None = Field(default=None, description="Unix time of the start")
+    recording: RecordingStatus | None = Field(default=None, description="the recorder's answer, with write_data")
+
+
+class OnlineControl:
+    """Start and stop of online control on one gateway (module docstring)."""
+
+    def __init__(self, gateway: Gateway) -> None:
+        self.gateway = gateway
+        self.running = False
+        self.program: str | None = None
+        self.arms: list[str] = []
+        self.started: float | None = None
+        self.recording: RecordingStatus | None = None
+
+    def public(self) -> dict[str, Any]:
+        return OnlinePublic(
+            running=self.running, program=self.program, arms=self.arms, started=self.started, recording=self.recording
+        ).model_dump()
+
+    async def start(self, req: OnlineStart) -> dict[str, Any]:
+        gw = self.gateway
+        if self.running:
+            raise StateConflict(f"online control runs already (program {self.program!r})", field="program")
+        names = list(gw.arms) if req.arms is None else list(dict.fromkeys(req.arms))
+        if not names:
+            raise InvalidInput("a program needs at least one arm", field="arms")
+        for name in names:
+            rt = gw.arm(name)  # NotFound naming the arm
+            if rt.sm.state not in (OperatingState.DISABLED, OperatingState.ENABLED):
+                raise StateConflict(
+                    f"arm {name} is {rt.sm.state.value}: reset it before starting online control", field="arms"
+                )
+        if req.write_data and not (req.dataset or "").strip():
+            raise InvalidInput("write_data needs the name of the data set", field="dataset")
+        recording: RecordingStatus | None = None
+        if req.write_data:
+            recording = await self._start_recording(req, names)
+        try:
+            for name in names:
+                rt = gw.arms[name]
+                if rt.sm.state is OperatingState.DISABLED:
+                    await rt.enable()
+                if not rt.sm.is_homed and not rt.sm.is_busy:
+                    await rt.home()
+        except AramisError as exc:
+            log.warning("online control did not start: %s", exc.message)
+            for name in names:
+                gw.arms[name].stop()
+            if recording is not None:
+                await self._stop_recording(RecordingStop())
+            raise
+        self.running = True
+        self.program = req.program
+        self.arms = names
+        self.started = time.time()
+        self.recording = recording
+        log.info(
+            "online control started: %r, arms %s%s",
+            req.program,
+            names,
+            f", recording {req.dataset!r}" * bool(recording),
+        )
+        return self.public()
+
+    async def stop(self, req: OnlineStop) -> dict[str, Any]:
+        if not self.running:
+            raise StateConflict("online control is not running", field="program")
+        for name in self.arms:
+            self.gateway.arms[name].stop()
+        if self.recording is not None:
+            self.recording = await self._stop_recording(req)
+        self.running = False
+        log.info("online control stopped: %r", self.program)
+        return self.public()
+
+    async def shutdown(self) -> None:
+        """The gateway stops: end the recording of a running online control (best effort)."""
+        if self.running and self.recording is not None:
+            try:
+                self.recording = await self._stop_recording(OnlineStop(wait=5.0))
+            except AramisError as exc:
+                log.warning("online control: the recording did not stop cleanly: %s", exc.message)
+        self.running = False
+
+    async def _start_recording(self, req: OnlineStart, names: list[str]) -> RecordingStatus:
+        bus = self.gateway.bus
+        if bus is None:
+            raise StateConflict("write_data needs the bus: this gateway runs without NATS", field="write_data")
+        notes = f"arms: {', '.join(names)}" + (f"\n{req.notes}" if req.notes else "")
+        body = RecordingStart(name=(req.dataset or "").strip(), program=req.program, operator=req.operator, notes=notes)
+        reply = await bus.request_model(topics.RECORDING_START, body, RecordingStatus, START_TIMEOUT)
+        if not reply.ok:
+            raise StateConflict(f"the recorder refused the data set: {reply.error}", field="dataset")
+        return reply
+
+    async def _stop_recording(self, req: RecordingStop | OnlineStop) -> RecordingStatus:
+        bus = self.gateway.bus
+        assert bus is not None  # a recording was started through it
+        body = RecordingStop(wait=req.wait)
+        reply = await bus.request_model(topics.RECORDING_STOP, body, RecordingStatus, req.wait + START_TIMEOUT)
+        if not reply.ok:
+            log.warning("the recorder refused the stop: %s", reply.error)
+        return reply
