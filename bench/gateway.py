@@ -21,6 +21,11 @@ every 3 ms with a slow sine of a few degrees around home for ``--seconds``.
   stream setpoint waits in the gateway; the checks themselves run in the call.
 * ``tick_lateness``: how late each control tick started against its
   absolute 3 ms deadline (the arms' own lateness rings), over every arm.
+
+Lines of its own before those: per arm, and ``tick_work`` (the time one arm's
+tick takes, checks and kinematics included) and ``collision_check`` (each
+whole-cell check, at the ticks and in the ``servo_jp`` calls), both over the
+warm-up and the window.
 """
 
 from __future__ import annotations
@@ -46,6 +51,20 @@ from shared.schemas.state import OperatingState
 
 PERIOD = 0.003
 WARMUP = 1.0
+
+
+def _timed(obj: Any, name: str, into: list[float]) -> None:
+    """Wrap ``obj.name`` so that each call's duration (s) is appended to ``into``."""
+    original = getattr(obj, name)
+
+    def timed(*args: Any, **kwargs: Any) -> Any:
+        t0 = time.perf_counter()
+        try:
+            return original(*args, **kwargs)
+        finally:
+            into.append(time.perf_counter() - t0)
+
+    setattr(obj, name, timed)
 
 
 def _stamp_writes(rt: ArmRuntime, stamps: list[float]) -> None:
@@ -110,6 +129,11 @@ async def _run(seconds: float, collision: bool) -> None:
             calls: dict[str, list[float]] = {rt.name: [] for rt in arms}
             for rt in arms:
                 _stamp_writes(rt, writes[rt.name])
+            tick_work: list[float] = []
+            check_work: list[float] = []
+            for rt in arms:
+                _timed(rt, "tick", tick_work)
+            _timed(gateway, "collides", check_work)
             loop = asyncio.get_running_loop()
             until = loop.time() + WARMUP + seconds
             tasks = [
@@ -144,6 +168,16 @@ async def _run(seconds: float, collision: bool) -> None:
         finally:
             proc.terminate()
             proc.wait(timeout=10)
+    work = np.asarray(tick_work) * 1e6
+    checks = np.asarray(check_work) * 1e6
+    print(
+        f"  tick_work: p50 {np.percentile(work, 50):.0f} us p99 {np.percentile(work, 99):.0f} us "
+        f"(one arm's tick: feedback, guard, collision check, write, FK, forces)"
+    )
+    print(
+        f"  collision_check: {checks.size} checks p50 {np.percentile(checks, 50):.0f} us "
+        f"p99 {np.percentile(checks, 99):.0f} us (whole cell, one arm's pairs)"
+    )
     missed = sum(after[n][1] - before[n][1] for n in after)
     lat = np.concatenate(lat_all) * 1e6
     tick = np.concatenate(tick_all) * 1e6

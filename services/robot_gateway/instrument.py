@@ -62,11 +62,10 @@ from shared.kinematics.chain import (
     ArmKinematics,
     ArmSolution,
     arm_joints_from_instrument_pose,
-    flange_pose_from_arm_joints,
 )
-from shared.kinematics.forces import basis_force_from_gauge, gauge_forces_from_counts, tare_offsets
+from shared.kinematics.compiled import ArmPoses
+from shared.kinematics.forces import tare_offsets
 from shared.kinematics.transforms import FloatArray
-from shared.kinematics.trocar import instrument_pose_from_joints
 
 log = logging.getLogger("aramis.gateway.instrument")
 
@@ -104,6 +103,7 @@ class InstrumentChannel:
         self.name = arm.name
         self.config: InstrumentConfig = arm.instrument
         self.kin = kin
+        self._poses = ArmPoses(kin)
         self.period = float(period)
         self.silent_cycles = int(silent_cycles)
         self.tare_max_force = float(tare_max_force)
@@ -235,11 +235,13 @@ class InstrumentChannel:
         self.wheels_set = wheels_from_instrument_joints(self.joints_set)
 
     def poses(self, q: FloatArray) -> tuple[FloatArray, FloatArray]:
-        """``(T_0_F, T_0_V)`` from the robot joints ``q`` (6,) and the measured instrument joints."""
-        T_0_F = flange_pose_from_arm_joints(self.kin, q)
+        """``(T_0_F, T_0_V)`` from the robot joints ``q`` (6,) and the measured instrument joints.
+
+        The compiled chain of :class:`~shared.kinematics.compiled.ArmPoses` (the reference's
+        poses to 1e-12, at a small part of its cost: this runs every other control cycle).
+        """
         j = self.measured
-        T_0_V = instrument_pose_from_joints(T_0_F, j[0], j[1], j[2], self.kin.instrument)
-        return T_0_F, T_0_V
+        return self._poses.poses(q, float(j[0]), float(j[1]), float(j[2]))
 
     def forces(self, now: float, T_0_F: FloatArray) -> tuple[FloatArray, FloatArray] | None:
         """The readings since the previous cycle as ``(stamps (k,) monotonic s, f_0 (k, 3) N)``; None if none."""
@@ -249,11 +251,16 @@ class InstrumentChannel:
         k = reading.counts.shape[0]
         if k == 0:
             return None
-        f_G = gauge_forces_from_counts(reading.counts, self._gain, 0.0)
+        # thesis 3.3.5 as in gauge_forces_from_counts and basis_force_from_gauge (the tests hold this
+        # to them), without their validation: the counts come from the 16-bit decoder, the pose from FK
+        f_G = self._gain * reading.counts
         self._remember(f_G, reading.stamps)
-        f_0 = basis_force_from_gauge(
-            f_G, T_0_F, shaft_roll=float(self.measured[0]), gauge_mount_angle=self._mount, tare=self.tare
-        )
+        f = f_G - self.tare
+        a = self._mount + float(self.measured[0])
+        c, s = np.cos(a), np.sin(a)
+        R = T_0_F[:3, :3]
+        gx, gy = c * R[:, 0] + s * R[:, 1], c * R[:, 1] - s * R[:, 0]  # R_0F Rz(mount + roll), x and y
+        f_0 = f[:, 0:1] * gx + f[:, 1:2] * gy
         self.force_newest = f_0[-1].copy()
         self.force_stamp = float(reading.stamps[-1])
         self.saturated = bool(reading.saturated)

@@ -1,0 +1,52 @@
+"""The channel's per-cycle forces are the thesis 3.3.5 chain of shared.kinematics.forces.
+
+A unit test of the channel's arithmetic: the amplifier readings come from a
+stand-in adapter, the expected forces from the reference functions.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from services.robot_gateway.adapters.base import ForceReading
+from services.robot_gateway.instrument import InstrumentChannel
+from shared.cell import arm_kinematics, home_postures, load_cell
+from shared.kinematics.chain import flange_pose_from_arm_joints
+from shared.kinematics.forces import basis_force_from_gauge, gauge_forces_from_counts
+
+
+class _Amplifier:
+    def __init__(self, counts: np.ndarray) -> None:
+        self.counts = counts
+
+    def read(self, t: float, dt: float) -> ForceReading:
+        k = self.counts.shape[0]
+        return ForceReading(counts=self.counts, stamps=np.linspace(0.0, 0.002, k), saturated=False)
+
+
+def test_forces_follow_the_reference_chain() -> None:
+    cell = load_cell("aramis")
+    cfg = cell.arm("arm1")
+    kin = arm_kinematics(cell, "arm1")
+    ch = InstrumentChannel(
+        cfg, kin, cell.can, joints0=home_postures(cell)["arm1"][1], period=0.003, silent_cycles=20, tare_max_force=1.0
+    )
+    assert ch.sensor is not None
+    rng = np.random.default_rng(2)
+    for _ in range(50):
+        counts = rng.integers(-32768, 32768, size=(4, 2)).astype(np.float64)
+        ch.force = _Amplifier(counts)  # type: ignore[assignment]
+        ch.tare = rng.normal(0.0, 0.3, 2)
+        ch.measured = np.array([rng.uniform(-4, 4), 0.1, 0.0, 0.2])
+        T_0_F = flange_pose_from_arm_joints(kin, rng.uniform(-1, 1, 6))
+        out = ch.forces(0.0, T_0_F)
+        assert out is not None
+        f_G = gauge_forces_from_counts(counts, np.asarray(ch.sensor.gain), 0.0)
+        expected = basis_force_from_gauge(
+            f_G,
+            T_0_F,
+            shaft_roll=ch.measured[0],
+            gauge_mount_angle=ch.sensor.gauge_mount_angle,
+            tare=ch.tare,
+        )
+        np.testing.assert_allclose(out[1], expected, rtol=0, atol=1e-12)
