@@ -4,6 +4,7 @@
 ``aramis sim``                run the simulated cell alone (controllers, CAN devices, world)
 ``aramis bench NAME``         run a benchmark from ``bench/`` and print its lines
 ``aramis cell show [CELL]``   validate a cell configuration and print it as JSON
+``aramis fluid generalize``   generalize a demonstrated 2-D primitive (CSV t,x,y in, JSON path out)
 """
 
 from __future__ import annotations
@@ -106,6 +107,9 @@ def build_parser() -> argparse.ArgumentParser:
     p_show = cell_sub.add_parser("show", help="validate a cell configuration and print it as JSON")
     p_show.add_argument("cell", nargs="?", default="aramis", help="built-in cell name or TOML file")
     p_show.set_defaults(func=_cmd_cell)
+    from services.fluid_worker.cli import add_parser as add_fluid_parser
+
+    add_fluid_parser(sub)
     return parser
 
 

@@ -45,6 +45,7 @@ SERVICES: tuple[ServiceSpec, ...] = (
     ServiceSpec("robot_gateway", "services.robot_gateway"),
     ServiceSpec("frontend", "services.frontend"),
     ServiceSpec("skill_learning", "services.skill_learning"),
+    ServiceSpec("fluid_worker", "services.fluid_worker"),
 )
 
 STOP_TIMEOUT = 10.0

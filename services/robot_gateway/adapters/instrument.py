@@ -68,6 +68,7 @@ class CanInstrumentAdapter(CanAdapter):
         self.keepalive = KEEPALIVE
         self._sent: Frame | None = None  # the last command frame on the bus, and when (loop time)
         self._sent_at = 0.0
+        self._sent_wheels = np.full(4, np.nan)
         self.frames_sent = 0
         self.rejected = 0
 
@@ -173,6 +174,8 @@ class CanInstrumentAdapter(CanAdapter):
         w = np.asarray(wheels, dtype=np.float64)
         if w.shape != (4,):
             return Status.INVALID
+        if self._sent is not None and t - self._sent_at < self.keepalive and np.array_equal(w, self._sent_wheels):
+            return Status.OK  # the command on the bus already (checked when it was encoded)
         try:
             frame = encode_drive_command(self.node_id, w.tolist())
         except InvalidInput:
@@ -182,6 +185,7 @@ class CanInstrumentAdapter(CanAdapter):
         if not self._send(frame):
             return Status.DISCONNECTED
         self._sent, self._sent_at = frame, t
+        self._sent_wheels = w.copy()
         self.frames_sent += 1
         return Status.OK
 

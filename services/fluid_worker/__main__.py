@@ -1,0 +1,3 @@
+from services.fluid_worker.main import main
+
+main()
