@@ -265,3 +265,28 @@ async def test_a_dead_recorder_shows_in_the_service_health(
                 if beat.status != "ok":
                     break
     assert "store unreachable" in beat.status
+
+
+async def test_the_service_stops_while_the_cell_keeps_publishing(
+    tmp_path: Path, embedded_nats: EmbeddedNats, gateway_bus: Bus
+) -> None:
+    """A cancel that arrives as messages do must end the recorder (asyncio.wait_for lost it on 3.11)."""
+    settings = SkillLearningSettings(
+        data_dir=tmp_path / "data",
+        nats_url=embedded_nats.url,
+        database_url=f"sqlite+aiosqlite:///{tmp_path / 'store.db'}",
+        skill_learning_commit_interval=0.05,
+    )
+    messages = list(feed.cell_messages(3.0))
+    for attempt in range(3):
+        app = create_app(settings)
+        publishing = asyncio.create_task(feed.publish(gateway_bus, messages, realtime=True))
+        try:
+            async with app.router.lifespan_context(app):
+                await asyncio.sleep(0.5)  # the recorder is consuming the stream the cell fills
+            # leaving the context stopped the service while messages kept arriving
+        finally:
+            publishing.cancel()
+            with contextlib.suppress(asyncio.CancelledError):
+                await publishing
+        assert app.state.recorder is not None, f"attempt {attempt}: the service never started"
