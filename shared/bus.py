@@ -629,8 +629,11 @@ class Bus:
             if not self.nc.is_closed:
                 try:
                     await self.nc.drain()
-                except (nats.errors.Error, TimeoutError):
-                    await self.nc.close()
+                except (nats.errors.Error, TimeoutError, OSError):
+                    # OSError: the server went away (ConnectionResetError from the transport);
+                    # there is nothing left to drain, close without it
+                    with contextlib.suppress(nats.errors.Error, OSError):
+                        await self.nc.close()
         finally:
             if self.server is not None:
                 await asyncio.to_thread(self.server.stop)

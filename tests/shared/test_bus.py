@@ -28,6 +28,7 @@ from shared.bus import (
     ENV_NATS_SERVER_BIN,
     Bus,
     EmbeddedNats,
+    _connect_client,
     barrier,
     connect,
     find_nats_server,
@@ -37,6 +38,7 @@ from shared.bus import (
 )
 from shared.config import ServiceSettings
 from shared.errors import CommsTimeout, ConfigError, HardwareError, StateConflict
+from tests.waiting import wait_for
 
 REPO_ROOT = Path(__file__).resolve().parents[2]
 
@@ -551,3 +553,22 @@ async def test_close_is_idempotent(ext_bus: Bus) -> None:
     await ext_bus.close()
     await ext_bus.close()
     assert ext_bus.nc.is_closed
+
+
+async def test_closing_a_bus_whose_server_went_away_does_not_raise(tmp_path: Path) -> None:
+    """A service shutting down after NATS died must get through its bus's close."""
+    server = EmbeddedNats(tmp_path / "store", tmp_path / "logs")
+    server.start()
+    try:
+        nc = await _connect_client(server.url, name="test-close-after-loss", connect_timeout=5)
+        bus = Bus(nc, url=server.url)
+        await nc.subscribe("t.>")  # a subscription for the drain to drain
+        await bus.barrier()
+        await nc.publish("t.x", b"pending")
+        server.stop()
+        await wait_for(lambda: not nc.is_connected, "the client noticing the loss")
+        await bus.close()
+        assert nc.is_closed
+        await bus.close()  # idempotent
+    finally:
+        server.stop()
