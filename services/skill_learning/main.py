@@ -11,7 +11,7 @@ import uvicorn
 from fastapi import FastAPI
 
 from services.http import install_error_handlers
-from services.skill_learning import api, handlers
+from services.skill_learning import api, handlers, task_repository, tasks_api
 from services.skill_learning.recorder import Recorder
 from services.skill_learning.settings import SkillLearningSettings
 from shared.bus import open_bus
@@ -34,6 +34,9 @@ def create_app(settings: SkillLearningSettings | None = None) -> FastAPI:
         sessions = session_factory(engine)
         app.state.sessions = sessions
         try:
+            # the built-in tasks (the knot of thesis 5.6), stored once; a user's edits survive restarts
+            async with sessions() as session, session.begin():
+                await task_repository.seed_builtin_tasks(session)
             async with open_bus(cfg, name=SERVICE) as bus:
                 app.state.bus = bus
                 recorder = Recorder(
@@ -87,6 +90,7 @@ def create_app(settings: SkillLearningSettings | None = None) -> FastAPI:
     app = FastAPI(title="ARAMIS skill learning", version="0.1.0", lifespan=lifespan)
     install_error_handlers(app)
     app.include_router(api.router)
+    app.include_router(tasks_api.router)
     return app
 
 

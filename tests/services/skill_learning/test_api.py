@@ -290,3 +290,18 @@ async def test_the_service_stops_while_the_cell_keeps_publishing(
             with contextlib.suppress(asyncio.CancelledError):
                 await publishing
         assert app.state.recorder is not None, f"attempt {attempt}: the service never started"
+
+
+async def test_the_service_serves_the_built_in_knot_task_once(service: Service) -> None:
+    from services.skill_learning.core.builtin_tasks import KNOT_NAME
+
+    r = await service.client.get("/api/tasks")
+    assert r.status_code == 200, r.text
+    names = [t["name"] for t in r.json()["data"]]
+    assert names.count(KNOT_NAME) == 1
+    # a second start of the service on the same store seeds nothing new
+    app = create_app(service.settings)
+    async with app.router.lifespan_context(app):
+        pass
+    r = await service.client.get("/api/tasks")
+    assert [t["name"] for t in r.json()["data"]].count(KNOT_NAME) == 1
