@@ -22,7 +22,10 @@ the demonstration and tracing a particle released at the start:
    the scale of the stirring, no eddies form); on a half circle, a loop and a
    circle on the path, 30, 45, 60 and 100 gave the same quality within
    1 mm in a 0.2 m domain, and lower values only cost time steps (the viscous
-   limit of the time step scales with the Reynolds number).
+   limit of the time step scales with the Reynolds number). With the group's
+   sink (item 5) the bench's own / offset / final (mm) were 0.049 / 0.070 /
+   0.134 at 30, 0.049 / 0.070 / 0.123 at 60 and 0.050 / 0.072 / 0.109 at 120,
+   in a median 348, 181 and 98 ms; 60 stays, the lower side of equal quality.
 3. **Spline and arc length.** The demonstration is a cubic spline ``S(t)`` over
    its own timestamps, so ``S'(t)`` is the demonstrated velocity (the thesis
    stores the speed as a feature; the spline over time carries it). Arc length
@@ -54,27 +57,79 @@ the demonstration and tracing a particle released at the start:
    preset velocity towards the path (per cell of distance); it is off by
    default because in tests it made offset starts worse: the fluid is
    incompressible, and the projection turns a converging preset into a jet
-   that pushes fluid away elsewhere. ``group_lead`` trades shape for timing:
-   on ten LASA shapes 0 (the group wholly behind the demonstrated position)
-   gave a mean distance from the shape of 0.32 mm against 0.59 mm for the
-   default 0.2, but on a half circle the particle ran 5 cells ahead of the
-   demonstrated timing at mid-time against 2 cells, and a loop started off the
-   path pulled back less (mean distance over the second half 0.62 against 0.35
-   of the start's offset).
-5. **Outflow (5.8).** At the end point a block of about ``sink_cells x sink_cells``
+   that pushes fluid away elsewhere (with the group's sink of item 5 on, 0.5
+   gave 0.056 / 0.074 / 0.128 against 0.049 / 0.070 / 0.123, the bench's own /
+   offset / final in mm). ``group_lead`` traded shape for timing before the
+   group had its sink: on ten LASA shapes 0 (the group wholly behind the
+   demonstrated position) gave a mean distance from the shape of 0.32 mm
+   against 0.59 mm for the default 0.2, but on a half circle the particle ran
+   5 cells ahead of the demonstrated timing at mid-time against 2 cells, and a
+   loop started off the path pulled back less (mean distance over the second
+   half 0.62 against 0.35 of the start's offset). With the sink the sink sets
+   the timing and the choice hardly matters (bench, 30 shapes: 0 gave 0.047 /
+   0.067 / 0.120, 0.5 gave 0.053 / 0.077 / 0.121); 0.2 stays.
+5. **The group's sink.** An incompressible flow cannot converge onto a line,
+   only towards a sink, so the stirred fluid alone carries a particle started
+   off the path along beside it (bench: offset 1.58 mm, five times the DMP's
+   0.31 mm, for a start 5 % of the extent, about 2 mm, off). The group
+   therefore drains the fluid where it stirs: a sink of the same form as the
+   end's outflow (below: ``sink_cells`` wide, density by overlap, momentum
+   removed with the fluid) rides at the demonstrated position ``S(t)``, of
+   strength ``group_sink`` times the mean demonstrated speed across its
+   block's perimeter, faded out with the stirring while the end's outflow is
+   faded in, and balanced, like the outflow, by inflow through the walls. The
+   particle falls into the moving sink and rides in it about a quarter of a
+   cell behind its centre (measured on the S shape: the projection leaves the
+   fluid at ``S(t)`` at about 60 % of the preset speed, the sink's inflow
+   makes up the rest), so the sink also holds the particle to the
+   demonstrated timing: on the half circle it is 0.03 cells from the
+   demonstrated mid-time position (2 cells without the sink), and the loop
+   started 2.9 cells off the path keeps a mean distance of 0.005 of that
+   offset over its second half (0.35 without). Near obstacles the sink fades
+   out, linearly from full strength ``group_sink_fade`` cells beyond
+   ``clearance + 1`` cells from the nearest obstacle cell or wall to 0 at
+   ``clearance + 1``: where a detour turns back round the tip of a thin wall
+   the sink on the far side pulls the particle onto the wall, where the
+   no-slip condition holds it for good (the mask case of the tests). Bench
+   (30 LASA shapes, 50 x 50 cells, own / offset / final in mm; the DMP 0.053 /
+   0.309 / 0.009): no sink 0.422 / 1.579 / 0.146, ``group_sink`` 0.5: 0.066 /
+   0.142 / 0.115, 1: 0.051 / 0.091 / 0.118, 2 (default): 0.049 / 0.070 /
+   0.123, 3: 0.051 / 0.066 / 0.127, 4: 0.053 / 0.065 / 0.129; a generalization
+   takes about 15 % longer (the sink's weights each step). What is left of ``own`` is mostly the
+   sampling of the data, not the path: DTW pairs samples, the demonstrations
+   are sampled 0.1-0.2 mm apart at speed, and a path exact in shape but half a
+   sample late scores 0.044 mm (a quarter sample 0.022 mm), while the DMP runs
+   on the demonstration's own time grid; the fluid's mean distance from the
+   demonstrated polyline is about 0.04 cells (0.04 mm on the S shape).
+   Tried with the sink and not kept: ``group_size`` 4-6 gave 0.041-0.044 /
+   0.062-0.064 / 0.119-0.125, but the shorter group no longer carries the
+   fluid round the mask case's U-turn and the particle stalls on the wall (8
+   does, the thesis' longer stirring path); ``stir_radius`` 2 and 1.5: 0.053 /
+   0.074 / 0.163 and 0.074 / 0.087 / 0.237; ``sink_cells`` 1 and 3 (both
+   sinks): 0.067 / 0.099 / 0.118 and 0.106 / 0.129 / 0.346; ``arrive_tol``
+   0.1: 0.075 / 0.090 / 0.259 (the particle does not settle closer to the end
+   and drifts until the stall test stops it); the preset velocities scaled by
+   1.25 or 1.5 to make up the projection's deficit: own 0.046 and 0.047 (the
+   lag shrinks, the sampling floor stays); detours traversed at the replaced
+   part's speed instead of in its time: the particle still stalled on the
+   mask case's wall. A 75 or 100 cell grid gave own 0.038 and 0.029 against
+   0.060 at 50 on six shapes (Angle, GShape, Sshape, Worm, Sharpc, NShape), at
+   1.4 s and 3.9 s per primitive; the bench stays on 50.
+6. **Outflow (5.8).** At the end point a block of about ``sink_cells x sink_cells``
    fluid cells is a mass sink (``div u = s < 0`` there); its strength is faded
    in by a sigmoid centred at ``outflow_centre`` times the demonstrated
    duration with width ``outflow_width`` times it, while the stirring is faded
    out by the complementary sigmoid. An incompressible fluid in a closed box
-   cannot lose mass, so the sink is balanced by an equal inflow through the
-   walls (uniform normal velocity on the wall faces next to fluid cells). The
+   cannot lose mass, so the sink (with the group's, item 5) is balanced by an
+   equal inflow through the walls (uniform normal velocity on the wall faces
+   next to fluid cells). The
    sink's strength is ``outflow_speed`` times the mean speed across the block's
    perimeter. Its density is spread over the cells by their overlap with a
    ``sink_cells``-wide square centred on the end point, so the fluid converges
    on the end point itself rather than on a cell corner, and the sink removes
    the fluid with its momentum (nast2d module docstring), without which the
    inflow overshoots the sink.
-6. **Particle.** A particle released at the start is traced through the
+7. **Particle.** A particle released at the start is traced through the
    bilinearly interpolated staggered field with the classical Runge-Kutta
    method, the field linear in time between two solver steps. A step that
    would end in an obstacle cell is retried in four substeps, and otherwise
@@ -83,7 +138,7 @@ the demonstration and tracing a particle released at the start:
    within ``arrive_tol`` cells of the end point after the demonstrated duration,
    when it has stalled (moved less than 1/50 cell in a tenth of the duration
    once the outflow is fully on), or after ``max_time`` times the duration.
-7. **Output.** The trace is resampled linearly at ``rate`` samples per second
+8. **Output.** The trace is resampled linearly at ``rate`` samples per second
    (default: the demonstration's mean rate), starting at the demonstration's
    first timestamp; the last sample is the trace's end.
 
@@ -283,6 +338,10 @@ class FluidSettings:
     group_lead     : fraction of the group ahead of the demonstrated position, in [0, 1]
     stir_radius    : reach of a stirring point onto the faces around it, cells (1 = the faces of its cell)
     pull           : preset speed towards the stirring path per cell of distance from it, / mean demonstrated speed
+    group_sink     : strength of the sink that rides with the group at the demonstrated position: mean inflow speed
+                     across its block's perimeter / mean demonstrated speed (0 = off)
+    group_sink_fade: the group's sink grows linearly from 0 at clearance + 1 cells from the nearest obstacle or
+                     wall to full strength this many cells further out (0 = full strength everywhere)
     outflow_speed  : sink strength: mean inflow speed across the sink block's perimeter / mean demonstrated speed
     outflow_centre : centre of the outflow's sigmoid, fraction of the demonstrated duration (thesis 5.8)
     outflow_width  : width of that sigmoid, fraction of the demonstrated duration
@@ -302,6 +361,8 @@ class FluidSettings:
     group_lead: float = 0.2
     stir_radius: float = 3.0
     pull: float = 0.0
+    group_sink: float = 2.0
+    group_sink_fade: float = 3.0
     outflow_speed: float = 5.0
     outflow_centre: float = 0.95
     outflow_width: float = 0.03
@@ -340,6 +401,8 @@ class FluidSettings:
             positive(name)
         need(0.0 <= self.group_lead <= 1.0, "group_lead", "in [0, 1]")
         need(math.isfinite(self.outflow_speed) and self.outflow_speed >= 0, "outflow_speed", ">= 0")
+        need(math.isfinite(self.group_sink) and self.group_sink >= 0, "group_sink", ">= 0")
+        need(math.isfinite(self.group_sink_fade) and self.group_sink_fade >= 0, "group_sink_fade", ">= 0")
         need(math.isfinite(self.outflow_centre), "outflow_centre", "finite")
         need(math.isfinite(self.margin) and self.margin >= 0, "margin", ">= 0")
         need(self.max_time >= 1.0, "max_time", ">= 1")
@@ -659,27 +722,32 @@ def generalize(
     time_unit = L / u_ref
     dx = dom.cell / L
 
-    # --- solver, walls and sink (item 5)
+    # --- solver, walls and sink (items 5-6)
     g = Grid(dom.nx, dom.ny, dx, dx, dom.obstacle)
     weights = _sink_weights(end_p, dom, s.sink_cells)
     q_total = s.outflow_speed * 4.0 * s.sink_cells * dx  # volume per unit time (solver units) at full strength
     source = np.zeros(g.shape)
-    source[1:-1, 1:-1] = -q_total * weights / (dx * dx)
+    end_density = -q_total * weights / (dx * dx)
+    source[1:-1, 1:-1] = end_density
+    q_group = s.group_sink * 4.0 * s.sink_cells * dx  # the group's sink at full strength, likewise
+    # distance (cells) of each cell centre from the nearest obstacle cell or wall (item 5: the group's sink fades there)
+    clear_map = ndimage.distance_transform_edt(np.pad(~dom.obstacle, 1, constant_values=False))[1:-1, 1:-1]
     fl = g.fluid
     open_len = dx * float(fl[1, 1:-1].sum() + fl[-2, 1:-1].sum() + fl[1:-1, 1].sum() + fl[1:-1, -2].sum())
     labels, _ = ndimage.label(fl)
     end_label = labels[1:-1, 1:-1][np.unravel_index(int(np.argmax(weights)), weights.shape)]
     wall_labels = set(np.unique(np.concatenate([labels[1, :], labels[-2, :], labels[:, 1], labels[:, -2]]))) - {0}
-    q_wall = q_total / open_len if open_len > 0 else 0.0
     if end_label not in wall_labels:
         # a sink in a region cut off from the walls would make the pressure equation unsolvable
         warnings.append("the end point lies in a fluid region enclosed by obstacles; the outflow is off")
         source[:] = 0.0
-        q_wall = 0.0
+        end_density[:] = 0.0
+        q_total = 0.0
     start_cell = np.floor((start_p - dom.origin) / dom.cell).astype(np.int64)
     if labels[start_cell[0] + 1, start_cell[1] + 1] != end_label:
         warnings.append("obstacles separate the start from the end point; the path cannot reach the end")
     solver = NaSt2D(g, s.solver_settings(), source=source)
+    source = solver.source if solver.source is not None else source  # rewritten every step: the group's sink moves
     fast = solver.fast
 
     # --- time loop
@@ -702,6 +770,9 @@ def generalize(
     stall_window = 0.1 * T
     stall_from = max(T, centre + 5.0 * width) + stall_window
 
+    by_time = np.column_stack([track.arc, track.xy])
+    by_arc = np.column_stack([track.xy, track.vel])
+
     def in_fluid(p: FloatArray) -> bool:
         i, j = math.floor(p[0] / dx), math.floor(p[1] / dx)
         return 0 <= i < dom.nx and 0 <= j < dom.ny and bool(fluid_cells[i, j])
@@ -712,19 +783,34 @@ def generalize(
         stir = 1.0 - fade
         # the group's reference point: the demonstrated position at this time (item 4)
         t_phys = min(ta[0] + tau * time_unit, ta[-1])
-        s_k = float(np.interp(t_phys, track.t, track.arc)) + offsets
+        at_t = _lerp(np.array([t_phys]), track.t, by_time)[0]  # arc length, x, y of the demonstrated position
+        s_k = at_t[0] + offsets
         s_k = s_k[(s_k >= 0.0) & (s_k <= total)]
         if len(s_k) and stir > 1e-6:
-            pts = np.column_stack([np.interp(s_k, track.arc, track.xy[:, c]) for c in range(2)])
-            pts = (pts - dom.origin) / L
-            vel = np.column_stack([np.interp(s_k, track.arc, track.vel[:, c]) for c in range(2)]) / u_ref
+            at_s = _lerp(s_k, track.arc, by_arc)
+            pts = (at_s[:, :2] - dom.origin) / L
+            vel = at_s[:, 2:] / u_ref
             speed = np.hypot(vel[:, 0], vel[:, 1])
             tan = np.where(speed[:, None] > 1e-9, vel / np.maximum(speed, 1e-300)[:, None], 0.0)
         else:
             pts = np.empty((0, 2))
             vel = np.empty((0, 2))
             tan = vel
-        walls = Walls(*(Wall(inflow=q_wall * fade),) * 4)
+        # this step's sinks (items 5-6): the end's faded in, the group's faded out with the stirring
+        source[1:-1, 1:-1] = fade * end_density
+        q_in = q_total * fade
+        if q_group > 0.0 and stir > 1e-6:
+            ref = at_t[1:]
+            rc = np.clip(np.floor((ref - dom.origin) / dom.cell).astype(np.int64), 0, [dom.nx - 1, dom.ny - 1])
+            room = float(clear_map[rc[0], rc[1]]) - (s.clearance + 1.0)
+            near = min(max(room / s.group_sink_fade, 0.0), 1.0) if s.group_sink_fade > 0 else 1.0
+            wg = _sink_weights(ref, dom, s.sink_cells)
+            ref_label = labels[1:-1, 1:-1][np.unravel_index(int(np.argmax(wg)), wg.shape)]
+            if near > 0.0 and ref_label in wall_labels:
+                q_ref = stir * q_group * near
+                source[1:-1, 1:-1] -= (q_ref / (dx * dx)) * wg
+                q_in += q_ref
+        walls = Walls(*(Wall(inflow=q_in / open_len if open_len > 0 else 0.0),) * 4)
         U_old[:] = solver.U
         V_old[:] = solver.V
 
@@ -739,10 +825,10 @@ def generalize(
             if len(pts):
                 preset_fn(U, V, g.uface, g.vface, pts, vel, tan, s.stir_radius, a, s.pull * a, dx, dx)
 
-        dt = solver.step(walls=walls, source_scale=fade, preset=apply)
+        dt = solver.step(walls=walls, source_scale=1.0, preset=apply)
         # ghost values consistent with the new interior, for the interpolation near walls
         solver.set_boundary(walls)
-        # the particle (item 6)
+        # the particle (item 7)
         new = np.array(rk4_fn(U_old, V_old, solver.U, solver.V, pos[0], pos[1], dt, dx, dx))
         if not in_fluid(new):
             new = pos.copy()
@@ -802,6 +888,16 @@ def generalize(
         obstacle=dom.obstacle.copy(),
         steps=solver.steps,
     )
+
+
+def _lerp(x: FloatArray, xp: FloatArray, table: FloatArray) -> FloatArray:
+    """Rows of ``table`` (K, C) interpolated linearly at ``x`` over the non-decreasing ``xp`` (K,), clamped at the
+    ends (``np.interp`` per column, one search for all columns)."""
+    i = np.clip(np.searchsorted(xp, x, side="right") - 1, 0, len(xp) - 2)
+    span = xp[i + 1] - xp[i]
+    w = np.clip((x - xp[i]) / np.where(span > 0, span, 1.0), 0.0, 1.0)
+    out: FloatArray = table[i] + w[:, None] * (table[i + 1] - table[i])
+    return out
 
 
 def _sink_weights(end_p: FloatArray, dom: _Domain, k: int) -> FloatArray:

@@ -35,7 +35,8 @@ thesis). This module follows that book's algorithm, in its notation:
   sink the second part would accelerate the fluid that the sink swallows, so
   ``F`` gets ``+ dt s u`` (``s`` averaged onto the face), which leaves the
   advective form: the sink removes fluid with its momentum. The generalization uses this for the
-  outflow at the end of the stirring path (thesis 5.8); the total must be
+  outflow at the end of the stirring path (thesis 5.8) and for the sink that rides with the stirring group,
+  rewriting :attr:`NaSt2D.source` in place between steps; the total must be
   balanced by the inflow through the walls, or the Neumann problem has no solution.
 
 Pressure solvers (``SolverSettings.pressure``):
@@ -518,7 +519,8 @@ class NaSt2D:
     grid     : the cells and obstacle flags (fixed: the pressure factorization depends on them)
     settings : :class:`SolverSettings`
     walls    : :class:`Walls` (default: four no-slip walls); :meth:`step` may override them per step
-    source   : (imax + 2, jmax + 2) mass source density ``div u = s`` or None; :meth:`step` scales it
+    source   : (imax + 2, jmax + 2) mass source density ``div u = s`` or None; :meth:`step` scales it, and the
+               array (``self.source``) may be rewritten in place between steps (a moving sink)
     """
 
     def __init__(

@@ -96,9 +96,10 @@ def test_follows_the_demonstration_from_its_own_start() -> None:
     assert r.t[0] == t[0]
     assert np.allclose(np.diff(r.t)[:-1], t[1] - t[0])
     assert 0.9 * t[-1] < r.t[-1] < 1.3 * t[-1]
-    # halfway through the time the particle is halfway along the arc (at the top)
+    # halfway through the time the particle is halfway along the arc (at the top): the group's sink holds it at the
+    # demonstrated position (measured 0.03 cells; 2 cells without that sink)
     mid = r.xy[np.searchsorted(r.t, 1.0)]
-    assert np.linalg.norm(mid - [0.0, 0.1]) < 3 * cell
+    assert np.linalg.norm(mid - [0.0, 0.1]) < 0.5 * cell
 
 
 def test_pulls_back_from_an_offset_start() -> None:
@@ -107,7 +108,10 @@ def test_pulls_back_from_an_offset_start() -> None:
     r = generalize(t, xy, xy[0] + offset)
     assert np.allclose(r.xy[0], xy[0] + offset)
     d = distance_to_polyline(r.xy, xy)
-    assert np.mean(d[len(d) // 2 :]) < 0.5 * d[0]  # measured 0.35; without a pull back it stays near 1
+    # measured 0.005 with the group's sink, 0.35 without it; without any pull back it stays near 1
+    assert np.mean(d[len(d) // 2 :]) < 0.05 * d[0]
+    # and it is back on the path within the first half
+    assert np.mean(d[len(d) // 4 : len(d) // 2]) < 0.1 * d[0]
     assert np.linalg.norm(r.xy[-1] - xy[-1]) < 0.5 * r.cell_size
     # a start off a convex arc still ends at the end point
     t2, arc = half_circle()
@@ -134,9 +138,10 @@ def test_avoids_a_polygon_and_mask_cells() -> None:
     inside = (r.xy[:, 0] > 0.06) & (r.xy[:, 0] < 0.09) & (r.xy[:, 1] > 0.06) & (r.xy[:, 1] < 0.09)
     assert not inside.any()
     assert np.linalg.norm(r.xy[-1] - xy[-1]) < 0.5 * r.cell_size
-    # a virtual-obstacle mask: a wall from the left across the top of the arc's left half
+    # a virtual-obstacle mask: a wall from the left across the arc's left half, so that the stirring path turns back
+    # around the wall's tip (without the group's sink fading near obstacles the particle stalls on the wall there)
     cells = np.zeros((60, 40), dtype=bool)
-    cells[:25, 27:29] = True  # x in [-0.12, -0.02), y in [0.096, 0.104)
+    cells[:25, 27:29] = True  # x in [-0.12, -0.02), y in [0.078, 0.086)
     mask = ObstacleMask(origin=(-0.12, -0.03), cell_size=0.004, cells=cells)
     r2 = generalize(t, xy, xy[0], mask=mask)
     ij = np.floor((r2.xy - [-0.12, -0.03]) / 0.004).astype(int)
@@ -259,6 +264,10 @@ def test_settings_are_checked() -> None:
     with pytest.raises(InvalidInput) as err:
         FluidSettings(grid=49)
     assert err.value.field == "grid"
+    for name in ("group_sink", "group_sink_fade"):
+        with pytest.raises(InvalidInput) as err:
+            FluidSettings(**{name: -1.0})  # type: ignore[arg-type]
+        assert err.value.field == name
 
 
 # --------------------------------------------------------------------------- obstacle specs and rasterization
