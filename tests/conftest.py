@@ -26,6 +26,7 @@ a hung async test waits in some task that ``faulthandler`` does not show.
 from __future__ import annotations
 
 import asyncio
+import gc
 import os
 import signal
 import sys
@@ -86,3 +87,19 @@ def nats_url(request: pytest.FixtureRequest) -> str:
                 return url
     server: EmbeddedNats = request.getfixturevalue("embedded_nats")
     return server.url
+
+
+@pytest.fixture(scope="module", autouse=True)
+def _collector_out_of_the_control_loops() -> Iterator[None]:
+    """Collect once per test module, then freeze what survived, as the services do after start-up.
+
+    A test process accumulates the objects of every module before it; a full
+    collection over all of them late in the run pauses the event loop for
+    ~100 ms, longer than the simulated cell's fail-safes (the switch box's
+    100 ms, the drives' command watchdog), and the tests near the end of a run
+    then see an emergency stop that no test asked for. Frozen objects are not
+    scanned; each module's own garbage is still collected as usual.
+    """
+    gc.collect()
+    gc.freeze()
+    yield

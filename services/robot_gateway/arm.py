@@ -578,6 +578,26 @@ class ArmRuntime:
         if fault is not None and self.source is Source.HOLD:
             self._fault(fault)
 
+    def _motion_refusal(self) -> Rejection | None:
+        """Why a motion command may not start now (None if it may).
+
+        The state machine's answer, and two more: a stop that ends in FAULT (the
+        emergency stop) is not preempted by a command that arrives while it runs,
+        and nothing starts while the emergency stop is pressed.
+        """
+        refusal = self.sm.motion_refusal()
+        if refusal is not None:
+            return refusal
+        if self._fault_after_stop is not None:
+            return Rejection(
+                "state",
+                f"arm {self.name} is stopping for a fault ({self._fault_after_stop}); reset it once it stands",
+                field="state",
+            )
+        if self.link.estop_pressed:
+            return Rejection("state", f"arm {self.name}: the emergency stop is pressed", field="state")
+        return None
+
     def _reject(self, rejection: Rejection, *, publish: bool = False) -> None:
         """Keep ``rejection`` for the status; ``publish`` it (a tick's, which no caller hears of)."""
         self.last_rejection = rejection
@@ -727,6 +747,10 @@ class ArmRuntime:
                 raise StateConflict(
                     f"arm {self.name}: cannot home in state {self.sm.state.value}; enable it first", field="state"
                 )
+            if self._fault_after_stop is not None or self.link.estop_pressed:
+                refusal = self._motion_refusal()
+                assert refusal is not None
+                raise refusal_error(refusal)
             target = self.home_target if self.home_target is not None else self.measured.copy()
             await self._refuse_if_moving()
             rejection = self.guard.check_static(target)
@@ -763,7 +787,7 @@ class ArmRuntime:
 
         instrument : (4,) roll, wrist, yaw, jaw the instrument heads for with it (servo_cp), rad
         """
-        refusal = self.sm.motion_refusal()
+        refusal = self._motion_refusal()
         if refusal is not None:
             raise refusal_error(refusal)
         rejection = self.guard.check_stream(q, self.q_set, self.stream_timeout)
@@ -789,7 +813,7 @@ class ArmRuntime:
     async def servo_cp(self, T_0_V: FloatArray, *, jaw: float | None = None) -> None:
         """servo_jp towards the joints that put the virtual instrument at ``T_0_V`` (4, 4), frame 0."""
         ch = self._instrument("servo_cp")
-        refusal = self.sm.motion_refusal()
+        refusal = self._motion_refusal()
         if refusal is not None:
             raise refusal_error(refusal)
         sol = ch.solve(T_0_V, self.q_set, jaw)
@@ -798,7 +822,7 @@ class ArmRuntime:
     async def move_cp(self, T_0_V: FloatArray, *, jaw: float | None = None) -> None:
         """move_jp to the joints that put the virtual instrument at ``T_0_V`` (4, 4), frame 0."""
         ch = self._instrument("move_cp")
-        refusal = self.sm.motion_refusal()
+        refusal = self._motion_refusal()
         if refusal is not None:
             raise refusal_error(refusal)
         sol = ch.solve(T_0_V, self.q_set, jaw)
@@ -807,7 +831,7 @@ class ArmRuntime:
     async def jaw(self, *, angle: float | None = None, open: bool | None = None) -> None:
         """Set the jaw target: ``angle`` (rad) or ``open`` (to the upper / lower jaw limit)."""
         ch = self._instrument("a jaw command")
-        refusal = self.sm.motion_refusal()
+        refusal = self._motion_refusal()
         if refusal is not None:
             raise refusal_error(refusal)
         target = ch.jaw_target(angle, open)
@@ -820,7 +844,7 @@ class ArmRuntime:
         instrument : (4,) roll, wrist, yaw, jaw the instrument moves to in the same time (move_cp), rad
         """
         async with self._command_lock:
-            refusal = self.sm.motion_refusal()
+            refusal = self._motion_refusal()
             if refusal is not None:
                 raise refusal_error(refusal)
             rejection = self.guard.check_static(q)
@@ -831,7 +855,7 @@ class ArmRuntime:
             target = np.array(q, dtype=np.float64)
             inst = None if instrument is None else np.array(instrument, dtype=np.float64)
             move = await self._plan_move(target, inst)
-            refusal = self.sm.motion_refusal()
+            refusal = self._motion_refusal()
             if refusal is not None:
                 raise refusal_error(refusal)
             self._start_move(move, target, homing=False, instrument=inst)

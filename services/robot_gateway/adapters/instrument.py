@@ -9,10 +9,12 @@ Lifecycle:
 * ``deactivate`` sends DISABLE; ``shutdown`` deactivates and closes the bus.
 
 Loop contract: ``write`` sends the command frame when it differs from the last
-one sent, and an unchanged one again once ``keepalive`` (20 ms) has passed, so
-the drive's 100 ms watchdog sees a holding gateway five times over while a
-holding instrument costs the bus 50 frames a second instead of 333 (what an
-RPDO with an event timer does on a CANopen drive). It sends nothing at all if
+one sent, and an unchanged one again once ``keepalive`` (10 ms) has passed, so
+the drive's 100 ms watchdog sees a holding gateway ten times over while a
+holding instrument costs the bus 100 frames a second instead of 333 (what an
+RPDO with an event timer does on a CANopen drive). The keepalive is short so
+that a stalled gateway loop trips the drive's watchdog hardly sooner than
+with a command every cycle (after 90 ms of stall instead of 97). It sends nothing at all if
 the interface is not ACTIVE (``NOT_ACTIVE``), the wheels are not four finite
 angles within the wire range (``INVALID``), the drive reports a fault
 (``FAULT``) or the node is bus-off (``DISCONNECTED``). ``read`` returns the newest
@@ -49,7 +51,7 @@ from shared.wire.can_frames import (
 )
 
 #: An unchanged command is sent again after this long, s (module docstring).
-KEEPALIVE = 0.02
+KEEPALIVE = 0.01
 
 
 class CanInstrumentAdapter(CanAdapter):

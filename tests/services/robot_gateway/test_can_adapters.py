@@ -7,6 +7,7 @@ And the one python-can bus per process that their nodes share (``udp_multicast``
 from __future__ import annotations
 
 import asyncio
+import math
 import time
 import uuid
 from collections.abc import AsyncIterator, Callable
@@ -98,7 +99,7 @@ async def test_instrument_startup_streaming_and_shutdown(bus: CanBusConfig, driv
 async def test_instrument_commands_go_out_on_change_and_as_keepalive(
     instrument: CanInstrumentAdapter, drives: InstrumentDrives
 ) -> None:
-    """On the adapter's own clock (the t of write): a changed command at once, the same one every 20 ms."""
+    """On the adapter's own clock (the t of write): a changed command at once, the same one each keepalive."""
     a = instrument
     await a.activate()
     sent0, received0 = a.frames_sent, drives.commands
@@ -107,7 +108,8 @@ async def test_instrument_commands_go_out_on_change_and_as_keepalive(
     for k in range(34):
         assert a.write(1.0 + 0.003 * k, 0.003, hold) == Status.OK
     held = a.frames_sent - sent0
-    assert held == 1 + int(0.003 * 33 // a.keepalive)
+    # sent again on the first 3 ms write at least one keepalive after the previous send
+    assert held == 1 + 33 // math.ceil(a.keepalive / 0.003)
     # every write that changes the command goes out
     for k in range(10):
         assert a.write(1.2 + 0.003 * k, 0.003, hold + 0.001 * (k + 1)) == Status.OK

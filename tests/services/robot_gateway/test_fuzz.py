@@ -55,29 +55,44 @@ PERIOD = 0.003
 ARMS = ("arm1", "arm2")
 # Single precision on the MXT wire: a few ulps of a joint angle below pi.
 WIRE = 1e-6
+# A session's first setpoint may differ from the joints by this many cycles of motion at v_max.
+FIRST_STEP_CYCLES = 10
 
 
 class Recorder:
-    """Every joint command one simulated controller applied, in order, with its change.
+    """Every joint command one simulated controller applied, in order, with its step.
 
-    The change is taken against the servo's command just before, not against the
-    previous datagram: a servo-off (an emergency stop, an alarm) resets the
-    command to where the joints stopped, and a new session starts from there.
+    A step is taken against the previous command of the same real-time
+    session. The controller starts a session (RUN, SRVON, after an alarm or a
+    servo-off) holding where its joints are, and the gateway's first setpoint
+    of a session is where it last read them: the difference is the servo's
+    motion between that reading and the start, not a commanded step. So the
+    first command of a session is kept apart (``first_steps``) and held to a
+    looser bound; a jump would still show there.
     """
 
     def __init__(self, ctl: MelfaController) -> None:
         self.received: list[np.ndarray] = []
         self.steps: list[np.ndarray] = []
+        self.first_steps: list[np.ndarray] = []
         servo = ctl.servo
         original = servo.set_command
+        original_reset = servo.reset
+        fresh = [True]
 
         def set_command(q_cmd: np.ndarray) -> None:
             q = np.array(q_cmd, dtype=np.float64)
             self.received.append(q)
-            self.steps.append(np.abs(q - servo.command))
+            (self.first_steps if fresh[0] else self.steps).append(np.abs(q - servo.command))
+            fresh[0] = False
             original(q_cmd)
 
-        ctl.servo.set_command = set_command  # type: ignore[method-assign]
+        def reset(q: np.ndarray | None = None) -> None:
+            fresh[0] = True
+            original_reset(q)
+
+        servo.set_command = set_command  # type: ignore[method-assign]
+        servo.reset = reset  # type: ignore[method-assign]
 
 
 class Cell:
@@ -225,7 +240,13 @@ def assert_safe(cell_config: CellConfig, cell: Cell) -> None:
             dq = np.asarray(rec.steps)
             worst = int(np.argmax(np.max(dq / step, axis=1)))
             assert np.all(dq <= step + WIRE), (
-                f"{name}: setpoint {worst} steps {dq[worst]} from the command before, beyond v_max dt {step}"
+                f"{name}: a setpoint steps {dq[worst]} from the one before, beyond v_max dt {step}"
+            )
+        if rec.first_steps:
+            # where the joints were read vs where they stood at the start: a few cycles of servo motion
+            dq = np.asarray(rec.first_steps)
+            assert np.all(dq <= FIRST_STEP_CYCLES * step + WIRE), (
+                f"{name}: a session's first setpoint {np.max(dq, axis=0)} from the joints, a jump"
             )
         ctl = cell.sim.controllers[name]
         limit_alarms = [e for e in ctl.log.events("alarm") if e.message.startswith(str(int(MelfaError.JOINT_LIMIT)))]

@@ -229,6 +229,35 @@ async def test_the_emergency_stop_switch_stops_the_enabled_arms_and_faults_them(
     assert arm1.state is OperatingState.DISABLED
 
 
+async def test_a_stream_cannot_preempt_the_emergency_stop(sim: SimulatedCell, gateway: Gateway) -> None:
+    """A client that keeps streaming while the emergency stop brakes the arm is refused; the arm faults."""
+    rt = await homed(gateway, "arm1")
+    q = rt.q_set.copy()
+    step = 0.001  # rad per control cycle: 0.33 rad/s, well within J1's velocity limit
+    for _ in range(100):
+        q[0] += step
+        await rt.servo_jp(q)
+        await ticks(rt, 1)
+    assert rt.source == "stream" and abs(rt.v_set[0]) > 0.1  # moving when the stop comes
+    assert sim.switches is not None
+    sim.switches.set("emergency_stop", True)
+    await wait_for(lambda: gateway.estop_pressed, "the press seen")
+    refused = 0
+    for _ in range(2000):  # the stop from 0.33 rad/s takes well under 100 cycles
+        if rt.state is OperatingState.FAULT:
+            break
+        q[0] += step
+        try:
+            await rt.servo_jp(q)
+        except StateConflict:
+            refused += 1
+        await ticks(rt, 1)
+    assert rt.state is OperatingState.FAULT, "the stream kept the arm out of the emergency stop's FAULT"
+    assert refused > 0 and rt.sm.fault == "emergency stop"
+    with pytest.raises(StateConflict):
+        await rt.servo_jp(q)
+
+
 async def test_measured_js_and_state_are_published_on_nats(sim: SimulatedCell, tmp_path: Path, nats_url: str) -> None:
     nc = await _connect_client(nats_url, name="test-robot-gateway", connect_timeout=5)
     bus = Bus(nc, url=nats_url)
