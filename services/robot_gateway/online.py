@@ -134,10 +134,10 @@ class OnlineControl:
         self.started = time.time()
         self.recording = recording
         log.info(
-            "online control started: %r, arms %s%s",
+            "online control started: %r, arms %s, data set %r",
             req.program,
             names,
-            f", recording {req.dataset!r}" * bool(recording),
+            req.dataset if recording is not None else None,
         )
         return self.public()
 

@@ -263,10 +263,6 @@ class CellChecker:
         # compile now (or load numba's cache), not in the first control tick
         self.check(self._q, np.zeros((A, 2)), None)
 
-    def index(self, arm: str) -> int:
-        """Position of ``arm`` in :attr:`arm_names` (NotFound naming ``arm``)."""
-        return self.model._arm_index(arm)
-
     def check(self, q: ArrayLike, instrument: ArrayLike, arm: int | None = None) -> tuple[tuple[str, str], ...]:
         """Colliding part pairs of the cell at one posture per arm, sorted like the reference's report.
 
