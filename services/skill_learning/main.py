@@ -11,7 +11,7 @@ import uvicorn
 from fastapi import FastAPI
 
 from services.http import install_error_handlers
-from services.skill_learning import api, handlers, task_repository, tasks_api
+from services.skill_learning import api, demonstrations_api, handlers, task_repository, tasks_api
 from services.skill_learning.recorder import Recorder
 from services.skill_learning.settings import SkillLearningSettings
 from shared.bus import open_bus
@@ -91,6 +91,7 @@ def create_app(settings: SkillLearningSettings | None = None) -> FastAPI:
     install_error_handlers(app)
     app.include_router(api.router)
     app.include_router(tasks_api.router)
+    app.include_router(demonstrations_api.router)
     return app
 
 

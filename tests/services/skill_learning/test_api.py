@@ -305,3 +305,11 @@ async def test_the_service_serves_the_built_in_knot_task_once(service: Service) 
         pass
     r = await service.client.get("/api/tasks")
     assert [t["name"] for t in r.json()["data"]].count(KNOT_NAME) == 1
+
+
+async def test_the_service_serves_the_demonstration_routes(service: Service) -> None:
+    r = await service.client.get("/api/demonstrations/999999")
+    assert r.status_code == 404, r.text
+    tasks = (await service.client.get("/api/tasks")).json()["data"]
+    r = await service.client.get(f"/api/tasks/{tasks[0]['id']}/knowledge")
+    assert r.status_code == 200, r.text
