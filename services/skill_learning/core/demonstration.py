@@ -444,6 +444,7 @@ def knot_tying_demonstration(
     cluster_min_duration: float = 0.2,
     force_threshold: float = ASSISTANT_STRAIN_N,
     transform: npt.ArrayLike | None = None,
+    hesitation: float = 1.0,
 ) -> Demonstration:
     """A bimanual knot-tying demonstration of the built-in task (thesis 5.6) with its ground truth.
 
@@ -454,6 +455,10 @@ def knot_tying_demonstration(
     force_threshold : N, the level whose upward crossings on the hands are incidental force events
                       (the assistant's strain always ends at ASSISTANT_STRAIN_N)
     transform       : optional (4, 4) rigid transform applied to positions and forces
+    hesitation      : >= 1, stretches every wait between moves (the reaction times, the initial and
+                      final rests, the wait before the close) by this factor, e.g. for a minute-long
+                      demonstration to time the pipeline on; the moves keep their speed, since moves
+                      slowed to a few mm/s would themselves stay within a movement cluster's radius
     """
     try:
         variant = Variant(variant)
@@ -469,6 +474,8 @@ def knot_tying_demonstration(
         )
     if not force_threshold > 0:
         raise InvalidInput(f"Expected force_threshold > 0, got {force_threshold}", field="force_threshold")
+    if not (math.isfinite(hesitation) and hesitation >= 1.0):
+        raise InvalidInput(f"Expected hesitation >= 1 and finite, got {hesitation}", field="hesitation")
     T: FloatArray | None = None
     if transform is not None:
         T = np.asarray(transform, dtype=np.float64)
@@ -488,7 +495,7 @@ def knot_tying_demonstration(
         return float(rng.uniform(-0.3, 0.3)), int(rng.integers(1, 3))
 
     def reaction() -> float:
-        return float(rng.uniform(0.25, 0.45))
+        return hesitation * float(rng.uniform(0.25, 0.45))
 
     right = _Track("right", W + np.array([0.028, -0.004, 0.0]) + rng.uniform(-0.002, 0.002, 3) * [1, 1, 0])
     left = _Track("left", W + np.array([-0.035, 0.002, 0.0]) + rng.uniform(-0.002, 0.002, 3) * [1, 1, 0])
@@ -511,7 +518,7 @@ def knot_tying_demonstration(
     chosen = set(rng.choice(pausable, size=int(rng.integers(1, 3)), replace=False).tolist())
 
     # left.1: to the winding position.
-    t_start = float(rng.uniform(0.3, 0.5))
+    t_start = hesitation * float(rng.uniform(0.3, 0.5))
     center = W + np.array([-0.004, 0.0, 0.0]) + rng.uniform(-0.002, 0.002, 3) * [1, 1, 0]
     a, b = warp()
     m = _Move(t_start, t_start + dur(1.2), _line(left.start, center), a, b)
@@ -544,7 +551,7 @@ def knot_tying_demonstration(
         wind = maybe_pause(wind, "right", True, 0.25, 0.3)
     right.add(wind)
     rests.append(("right", 0.0, t_r, None, "waiting for left.1"))
-    t_grid = np.arange(0.0, 60.0, SAMPLE_PERIOD)  # long enough; cut at the end
+    t_grid = np.arange(0.0, 60.0 * hesitation, SAMPLE_PERIOD)  # long enough; cut at the end
     sel = (t_grid >= wind.t0) & (t_grid <= wind.t1)
     tw = t_grid[sel]
     u_w = wind.u(tw)
@@ -592,7 +599,7 @@ def knot_tying_demonstration(
     left_from = left.end_point()
     wrong = variant is Variant.WRONG_ORDER
     if wrong:
-        t_close_wrong = wind.t1 + float(rng.uniform(0.3, 0.5))
+        t_close_wrong = wind.t1 + hesitation * float(rng.uniform(0.3, 0.5))
         left.gripper_changes.append((t_close_wrong, True))
     a, b = warp()
     l3 = _Move(t_3, t_3 + dur(1.3), _line(left_from, thread_end), a, b)
@@ -618,7 +625,7 @@ def knot_tying_demonstration(
     l4 = _Move(t_l4, t_l4 + dur(0.8), _line(left.end_point(), deliver + np.array([-0.003, 0.0, 0.0])), a, b)
     left.add(l4)
     rests.append(("left", l4.t1, l4.t1, None, "reached the thread"))
-    t_close = l4.t1 + float(rng.uniform(0.15, 0.3))
+    t_close = l4.t1 + hesitation * float(rng.uniform(0.15, 0.3))
     if variant is Variant.VALID or variant is Variant.NOT_PLANAR:
         left.gripper_changes.append((t_close, True))
     boundaries["left.4"] = t_close
@@ -659,7 +666,7 @@ def knot_tying_demonstration(
     assistant.add(a4)
     rests.append(("assistant", a4.t1, a4.t1, "assistant.4", "back"))
 
-    t_stop = max(rp.t1, lp.t1, a4.t1) + float(rng.uniform(0.6, 0.9))
+    t_stop = max(rp.t1, lp.t1, a4.t1) + hesitation * float(rng.uniform(0.6, 0.9))
     t = t_grid[t_grid <= t_stop].copy()
     n = t.shape[0]
     clean = {k: tr.sample(t) for k, tr in tracks.items()}

@@ -237,3 +237,30 @@ def test_the_export_file_is_what_the_importer_validates(demo: Demonstration) -> 
     # a sample at the start and one per change, as the gateway publishes the gripper
     g = demo.tracks["left"].gripper
     assert t.size == 1 + int(np.count_nonzero(np.diff(g.astype(int))))
+
+
+def _peak_speed(s: TrackSamples) -> float:
+    return float(np.max(np.linalg.norm(np.diff(s.clean_xyz, axis=0), axis=1)) / SAMPLE_PERIOD)
+
+
+def test_hesitation_stretches_the_waits_and_keeps_the_moves() -> None:
+    quick = knot_tying_demonstration(5)
+    slow = knot_tying_demonstration(5, hesitation=3.0)
+    # the initial rest (0.3-0.5 s) and the final one (0.6-0.9 s) alone grow by at least 2 x 0.9 s
+    assert slow.duration - quick.duration >= 2.0 * 0.9
+    for k in quick.tracks:
+        # the same moves at the same speeds, only further apart
+        assert _peak_speed(slow.tracks[k]) == pytest.approx(_peak_speed(quick.tracks[k]), rel=1e-3)
+    left = slow.tracks["left"]
+    still = left.t < 3.0 * 0.3
+    assert np.all(left.clean_xyz[still] == left.clean_xyz[0])
+    assert [t.id for t in slow.truth.tasklets] == [t.id for t in quick.truth.tasklets]
+    ends = [t.t_end for t in slow.truth.tasklets]
+    assert all(b > a for a, b in itertools.pairwise(ends[:5]))  # the right track's tasklets stay in order
+
+
+def test_hesitation_is_checked() -> None:
+    for bad in (0.5, math.nan, math.inf):
+        with pytest.raises(InvalidInput) as err:
+            knot_tying_demonstration(0, hesitation=bad)
+        assert err.value.field == "hesitation"
