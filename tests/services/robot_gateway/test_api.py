@@ -11,31 +11,20 @@ from pathlib import Path
 import httpx
 import numpy as np
 import pytest
-import uvicorn
 import websockets
 
 from services.device_sim.host import SimulatedCell
-from services.robot_gateway.main import create_app
 from services.robot_gateway.settings import GatewaySettings
 from shared.cell import load_cell
+from tests.services.robot_gateway.helpers import served
 from tests.waiting import wait_for
 
 
 @pytest.fixture
 async def base_url(sim: SimulatedCell, tmp_path: Path, nats_url: str) -> AsyncIterator[str]:
     settings = GatewaySettings(data_dir=tmp_path, nats_url=nats_url, robot_gateway_port=0)
-    server = uvicorn.Server(
-        uvicorn.Config(create_app(settings, cell=sim.cell), host="127.0.0.1", port=0, log_level="warning")
-    )
-    task = asyncio.create_task(server.serve())
-    await wait_for(lambda: server.started or task.done(), "the server to start", timeout=10.0)
-    assert server.started, "uvicorn did not start"
-    port = server.servers[0].sockets[0].getsockname()[1]
-    try:
-        yield f"http://127.0.0.1:{port}"
-    finally:
-        server.should_exit = True
-        await task
+    async with served(settings, sim.cell) as url:
+        yield url
 
 
 @pytest.fixture

@@ -18,13 +18,11 @@ from typing import Any
 import httpx
 import numpy as np
 import pytest
-import uvicorn
 
 from services.device_sim.host import SimulatedCell
 from services.robot_gateway.adapters.base import instrument_joints_from_wheels
 from services.robot_gateway.arm import ArmRuntime, SetpointRejected
 from services.robot_gateway.gateway import Gateway
-from services.robot_gateway.main import create_app
 from services.robot_gateway.settings import GatewaySettings
 from shared import topics
 from shared.bus import Bus, _connect_client
@@ -35,7 +33,7 @@ from shared.schemas.geometry import Pose
 from shared.schemas.samples import ArmJointSample, ArmPoseSample, ForceSample
 from shared.schemas.state import CommandRejection, OperatingState
 from shared.wire.can_frames import DriveFault
-from tests.services.robot_gateway.helpers import homed
+from tests.services.robot_gateway.helpers import homed, served
 from tests.waiting import wait_for
 
 PERIOD = 0.003
@@ -407,19 +405,8 @@ async def test_the_tare_foot_switch_resets_every_offset(sim: SimulatedCell, gate
 @pytest.fixture
 async def client(sim: SimulatedCell, tmp_path: Path, nats_url: str) -> AsyncIterator[httpx.AsyncClient]:
     cfg = settings(tmp_path, nats_url=nats_url, robot_gateway_port=0)
-    server = uvicorn.Server(
-        uvicorn.Config(create_app(cfg, cell=sim.cell), host="127.0.0.1", port=0, log_level="warning")
-    )
-    task = asyncio.create_task(server.serve())
-    await wait_for(lambda: server.started or task.done(), "the server to start", timeout=10.0)
-    assert server.started, "uvicorn did not start"
-    port = server.servers[0].sockets[0].getsockname()[1]
-    try:
-        async with httpx.AsyncClient(base_url=f"http://127.0.0.1:{port}", timeout=10.0) as c:
-            yield c
-    finally:
-        server.should_exit = True
-        await task
+    async with served(cfg, sim.cell) as url, httpx.AsyncClient(base_url=url, timeout=10.0) as c:
+        yield c
 
 
 async def test_rest_cartesian_jaw_and_tare(client: httpx.AsyncClient) -> None:

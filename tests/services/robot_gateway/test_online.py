@@ -7,13 +7,11 @@ What was recorded is read back through the recorder's REST API.
 
 from __future__ import annotations
 
-import contextlib
 from collections.abc import AsyncIterator
 from pathlib import Path
 from typing import Any
 
 import httpx
-import nats.js.errors
 import pytest
 
 from services.device_sim.host import SimulatedCell
@@ -23,16 +21,11 @@ from services.robot_gateway.online import OnlineStart, OnlineStop
 from services.robot_gateway.settings import GatewaySettings
 from services.skill_learning.main import create_app
 from services.skill_learning.settings import SkillLearningSettings
-from shared import topics
 from shared.bus import Bus, EmbeddedNats, _connect_client
 from shared.errors import InvalidInput, StateConflict
 from shared.schemas.state import OperatingState
+from tests.services.skill_learning.conftest import drop_stream
 from tests.waiting import wait_for
-
-
-async def _drop_stream(bus: Bus) -> None:
-    with contextlib.suppress(nats.js.errors.NotFoundError):
-        await bus.js.delete_stream(topics.RECORDING_STREAM)
 
 
 @pytest.fixture
@@ -40,7 +33,7 @@ async def recorder(tmp_path: Path, embedded_nats: EmbeddedNats) -> AsyncIterator
     """The skill-learning service and a client of its REST API."""
     nc = await _connect_client(embedded_nats.url, name="test-online-cleanup", connect_timeout=5)
     cleanup = Bus(nc, url=embedded_nats.url)
-    await _drop_stream(cleanup)  # the recording stream's subjects overlap any other test's stream
+    await drop_stream(cleanup)  # the recording stream's subjects overlap any other test's stream
     settings = SkillLearningSettings(
         data_dir=tmp_path / "skill",
         nats_url=embedded_nats.url,
@@ -54,7 +47,7 @@ async def recorder(tmp_path: Path, embedded_nats: EmbeddedNats) -> AsyncIterator
             async with httpx.AsyncClient(transport=transport, base_url="http://skill") as client:
                 yield client
     finally:
-        await _drop_stream(cleanup)
+        await drop_stream(cleanup)
         await cleanup.close()
 
 

@@ -27,7 +27,6 @@ from typing import Any
 import httpx
 import numpy as np
 import pytest
-import uvicorn
 
 from services.device_sim.host import SimulatedCell
 from services.device_sim.kuka import KukaRsiController
@@ -35,7 +34,6 @@ from services.device_sim.melfa import MelfaController
 from services.device_sim.settings import DeviceSimSettings
 from services.robot_gateway.arm import ArmRuntime
 from services.robot_gateway.gateway import Gateway
-from services.robot_gateway.main import create_app
 from services.robot_gateway.settings import GatewaySettings
 from shared import topics
 from shared.bus import Bus, EmbeddedNats, _connect_client
@@ -44,7 +42,7 @@ from shared.collision.models import CellCollisionModel
 from shared.errors import StateConflict
 from shared.kinematics.chain import arm_joints_from_instrument_pose, straight_instrument_pose
 from shared.schemas.state import ArmState, CommandRejection, OperatingState
-from tests.services.robot_gateway.helpers import homed
+from tests.services.robot_gateway.helpers import homed, served
 from tests.waiting import free_udp_port, wait_for
 
 PERIOD = 0.003  # the gateway's default control period (thesis 3.5)
@@ -399,18 +397,8 @@ async def test_stopping_the_gateway_stops_every_arm_and_leaves_the_realtime_mode
 @pytest.fixture
 async def base_url(sim: SimulatedCell, tmp_path: Path, nats_url: str) -> AsyncIterator[str]:
     cfg = settings(tmp_path, nats_url=nats_url, robot_gateway_port=0)
-    server = uvicorn.Server(
-        uvicorn.Config(create_app(cfg, cell=sim.cell), host="127.0.0.1", port=0, log_level="warning")
-    )
-    task = asyncio.create_task(server.serve())
-    await wait_for(lambda: server.started or task.done(), "the server to start", timeout=10.0)
-    assert server.started, "uvicorn did not start"
-    port = server.servers[0].sockets[0].getsockname()[1]
-    try:
-        yield f"http://127.0.0.1:{port}"
-    finally:
-        server.should_exit = True
-        await task
+    async with served(cfg, sim.cell) as url:
+        yield url
 
 
 async def test_a_rest_client_that_disconnects_mid_stream_leaves_the_arm_holding(
