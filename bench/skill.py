@@ -6,6 +6,10 @@ Prints, after lines saying what ran (read by a program, keep the format)::
     rejection: <k>/<n> invalid rejected with the right reason
     pipeline: 60 s demo <ms> ms
 
+and before them a ``knowledge:`` line of its own: the knowledge base over ``--kb-demos`` (default 6, as in
+thesis 6.2) valid demonstrations, its build time and the synchronization mapping it chose, with both
+held-out errors.
+
 All demonstrations come from
 :func:`services.skill_learning.core.demonstration.knot_tying_demonstration`
 (the built-in knot-tying task of thesis 5.6, three tracks at the gateway's
@@ -78,6 +82,7 @@ from services.skill_learning.core.demonstration import (  # noqa: E402
     knot_tying_demonstration,
 )
 from services.skill_learning.core.events import TrackData  # noqa: E402
+from services.skill_learning.core.knowledge import DemonstrationFeatures, knowledge_base  # noqa: E402
 from services.skill_learning.core.pipeline import run_pipeline  # noqa: E402
 from services.skill_learning.core.tasks import Task  # noqa: E402
 from shared.errors import DemonstrationRejected  # noqa: E402
@@ -193,21 +198,46 @@ def pipeline_time(task: Task, d: Demonstration, runs: int) -> float:
     return statistics.median(times) * 1e3
 
 
+def knowledge(task: Task, demos: int) -> tuple[float, list[str]]:
+    """The knowledge base over the valid demonstrations of seeds 0 .. demos - 1: its time (ms, one build, the
+    synchronization networks trained leave-one-out) and per synchronized tasklet the mapping chosen."""
+    sources = []
+    for seed in range(demos):
+        body = run_pipeline(task, tracks_of(knot_tying_demonstration(seed))).to_json()
+        sources.append(DemonstrationFeatures(seed + 1, seed + 1, body["features"]))
+    t0 = time.perf_counter()
+    kb = knowledge_base(task, sources)
+    ms = (time.perf_counter() - t0) * 1e3
+    lines = []
+    for tid, entry in kb["tasklets"].items():
+        m = entry.get("mapping")
+        if m is None:
+            continue
+
+        def mm(x: float | None) -> str:
+            return "-" if x is None else f"{1e3 * x:.3f} mm"
+
+        lines.append(f"{tid} {m['kind']} (held-out affine {mm(m['affine_error'])}, network {mm(m['network_error'])})")
+    return ms, lines
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="aramis bench skill", description=__doc__.splitlines()[0])
     parser.add_argument("--demos", type=int, default=50, help="valid demonstrations (seeds 0 .. N-1)")
     parser.add_argument("--rejection-seeds", type=int, default=10, help="seeds per invalid variant")
     parser.add_argument("--runs", type=int, default=7, help="timed pipeline runs (after one warm-up)")
     parser.add_argument("--seed", type=int, default=0, help="seed of the 60 s demonstration")
+    parser.add_argument("--kb-demos", type=int, default=6, help="demonstrations in the knowledge base (>= 1)")
     args = parser.parse_args(list(argv or []))
-    if args.demos < 1 or args.rejection_seeds < 1 or args.runs < 1:
-        parser.error("--demos, --rejection-seeds and --runs must be at least 1")
+    if args.demos < 1 or args.rejection_seeds < 1 or args.runs < 1 or args.kb_demos < 1:
+        parser.error("--demos, --rejection-seeds, --runs and --kb-demos must be at least 1")
     task = knot_tying_task()
     with _one_thread():
         seg = segmentation(task, range(args.demos))
         right, total, wrong = rejection(task, range(args.rejection_seeds))
         d, h = minute_demonstration(args.seed)
         ms = pipeline_time(task, d, args.runs)
+        kb_ms, mappings = knowledge(task, args.kb_demos)
     print(
         f"ran: {seg.demos} valid demos ({seg.boundaries} boundaries, start and end of every tasklet), "
         f"{total} invalid ({args.rejection_seeds} seeds x {len(EXPECTED_REASON)} variants), "
@@ -220,6 +250,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f"boundary off: {line}")
     for line in wrong:
         print(f"wrong rejection: {line}")
+    print(f"knowledge: {args.kb_demos} demos {kb_ms:.0f} ms; synchronization mapping " + "; ".join(mappings))
     print(f"segmentation: {seg.demos} demos {seg.pct:.1f}% boundaries within 50 ms")
     print(f"rejection: {right}/{total} invalid rejected with the right reason")
     print(f"pipeline: 60 s demo {ms:.0f} ms")

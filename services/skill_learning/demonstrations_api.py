@@ -11,7 +11,10 @@
 * ``GET /api/demonstrations/{id}``: the same body as the submission answered (a rejected one: ``status``
   ``rejected`` and its ``rejection``).
 * ``GET /api/tasks/{task_id}/knowledge``: :func:`~services.skill_learning.core.knowledge.knowledge_base` over
-  every accepted demonstration of the task.
+  every accepted demonstration of the task, in a worker thread: with three or more demonstrations it trains
+  the synchronization networks (leave-one-out, under a second for six knot demonstrations). What is
+  persisted are the features per tasklet; the averages, alignments and mappings are derived from them on
+  each request, deterministically (a fixed seed), so they can never disagree with the stored demonstrations.
 
 A rejected demonstration is answered with a response, not raised, so that the request's transaction commits
 the rejected row.
@@ -184,4 +187,5 @@ async def get_demonstration(session: SessionDep, demonstration_id: int) -> dict[
 @router.get("/api/tasks/{task_id}/knowledge", summary="The task-specific knowledge base of a task")
 async def get_knowledge(session: SessionDep, task_id: int) -> dict[str, Any]:
     task = task_repository.task_from_row(await task_repository.get_task(session, task_id=task_id))
-    return knowledge_base(task, await demos.accepted_features(session, task_id=task_id))
+    features = await demos.accepted_features(session, task_id=task_id)
+    return await asyncio.to_thread(knowledge_base, task, features)

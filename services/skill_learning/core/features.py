@@ -62,6 +62,10 @@ Per tasklet type, what a primitive leaves in the task-specific knowledge base
     times the largest is taken as not spanned (numpy's ``lstsq`` rcond), so
     the map does not fit the noise along the partner's normal.
 
+  Both resampled point sets are kept (``partner_path``, ``track_path``): the
+  knowledge base fits step 5's learned mapping over several demonstrations
+  on exactly these points.
+
   Residuals are RMS point distances (m). The affine map has 12 parameters
   against the similarity's 7 and always fits at least as well, so the
   similarity is kept unless the affine map is clearly better: its residual
@@ -413,6 +417,8 @@ class SynchronizedFeatures(LinearFeatures):
     similarity: Similarity
     affine: Affine
     chosen: Literal["similarity", "affine"]
+    partner_path: FloatArray  # (points, 3) m, the partner's resampled points the maps were fitted on
+    track_path: FloatArray  # (points, 3) m, this primitive's, at the same times
 
     @property
     def residual(self) -> float:
@@ -428,6 +434,8 @@ class SynchronizedFeatures(LinearFeatures):
             "affine": self.affine.to_json(),
             "chosen": self.chosen,
             "residual": self.residual,
+            "partner_path": _mat(self.partner_path),
+            "track_path": _mat(self.track_path),
         }
 
 
@@ -543,6 +551,8 @@ def _synchronized(
         similarity=sim,
         affine=aff,
         chosen="affine" if better else "similarity",
+        partner_path=q,
+        track_path=target,
     )
 
 

@@ -12,7 +12,8 @@ of a cut time range). Output (:func:`knowledge_base`, JSON-serializable)::
                         "t_start", "t_end", "features"}],
          "mean": {...},          # linear, force, synchronized: averaged parameters
          "primitives": [...],    # 2-D: every demonstration's path, aligned onto the first
-         "mean_path": [[u, v]]}}}  # 2-D: the mean of the aligned paths
+         "mean_path": [[u, v]],  # 2-D: the mean of the aligned paths
+         "mapping": {...}, "mapping_reason": None}}}  # synchronized: step 5's mapping
 
 * Pointers. ``sample_start`` / ``sample_end`` are indices into the stored stream (inclusive): the features'
   own ``start`` / ``end`` plus the track's offset.
@@ -26,6 +27,16 @@ of a cut time range). Output (:func:`knowledge_base`, JSON-serializable)::
   eq. 5.16-5.20 (:func:`~services.skill_learning.core.features.similarity_transform`, in 2-D), which removes
   where in its plane and how turned the winding was; the transform and its residual are kept with each
   path. Paths of different point counts are listed unaligned (``aligned: false``).
+* Synchronized tasklets (1.3, 6.2: the dependency function "over multiple data sets"): besides the averages,
+  ``mapping`` is step 5's choice between the affine map and the learned network
+  (:func:`~services.skill_learning.core.sync_learning.fit_sync_mapping`, held out one demonstration at a
+  time), fitted on every demonstration's resampled pairs (the features' ``partner_path`` and
+  ``track_path``). Ours: the pairs are taken as *displacements from the common span's first point*, ``p_i -
+  p_0 -> q_i - q_0``, and ``mapping["frame"]`` says so. The thesis maps absolute points of one demonstration;
+  pooled over demonstrations that start at different places, absolute points put every demonstration's start
+  offset into the residual, and a knot tied at a new place (fig. 1.2) needs the follower's movement relative
+  to its own start, not a copy of the demonstration's positions. A demonstration whose stored features carry
+  no paths (stored before paths were kept) leaves ``mapping`` None with the reason in ``mapping_reason``.
 """
 
 from __future__ import annotations
@@ -37,6 +48,7 @@ from typing import Any
 import numpy as np
 
 from services.skill_learning.core.features import similarity_transform
+from services.skill_learning.core.sync_learning import fit_sync_mapping
 from services.skill_learning.core.tasks import Task, TaskletType
 from shared.errors import InvalidInput
 
@@ -101,11 +113,27 @@ def _paths(rows: list[Mapping[str, Any]], ids: list[int]) -> tuple[list[dict[str
     return out, mean_path
 
 
-def knowledge_base(task: Task, demonstrations: Sequence[DemonstrationFeatures]) -> dict[str, Any]:
+def _sync_mapping(rows: list[Mapping[str, Any]], seed: int) -> tuple[dict[str, Any] | None, str | None]:
+    pairs = []
+    for k, r in enumerate(rows):
+        if "partner_path" not in r or "track_path" not in r:
+            return None, f"the features of demonstration {k + 1} of {len(rows)} carry no resampled paths"
+        p = np.asarray(r["partner_path"], dtype=np.float64)
+        q = np.asarray(r["track_path"], dtype=np.float64)
+        if p.ndim != 2 or p.shape != q.shape or p.shape[0] < 2 or p.shape[1] != 3:
+            return None, f"the paths of demonstration {k + 1} of {len(rows)} are not two (M, 3) arrays"
+        pairs.append((p - p[0], q - q[0]))
+    body = fit_sync_mapping(pairs, seed=seed).to_json()
+    body["frame"] = "displacement_from_span_start"
+    return body, None
+
+
+def knowledge_base(task: Task, demonstrations: Sequence[DemonstrationFeatures], *, seed: int = 0) -> dict[str, Any]:
     """The task-specific knowledge base of ``task`` from its accepted demonstrations (see the module docstring).
 
     A demonstration lacking a tasklet's features raises :class:`InvalidInput` (``field`` = the tasklet).
-    With no demonstrations every tasklet is listed with ``count`` 0.
+    With no demonstrations every tasklet is listed with ``count`` 0. ``seed`` initialises the synchronization
+    networks, so the same demonstrations give the same knowledge base.
     """
     ids = [d.demonstration_id for d in demonstrations]
     tasklets: dict[str, Any] = {}
@@ -140,6 +168,8 @@ def knowledge_base(task: Task, demonstrations: Sequence[DemonstrationFeatures]) 
                     entry["primitives"], entry["mean_path"] = _paths(rows, ids)
                 else:
                     entry["mean"] = _mean(tl.type, rows)
+                if tl.type is TaskletType.SYNCHRONIZED:
+                    entry["mapping"], entry["mapping_reason"] = _sync_mapping(rows, seed)
             tasklets[tl.id] = entry
     return {"format": KB_FORMAT, "task": task.name, "demonstrations": ids, "tasklets": tasklets}
 

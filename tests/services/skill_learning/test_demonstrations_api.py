@@ -170,6 +170,13 @@ async def test_knowledge_base_of_two_demonstrations(api: Api) -> None:
         prim = {p["tasklet"]: p for p in bodies[1]["primitives"]}[tid]
         assert inst[1]["sample_start"] == prim["sample_start"] and inst[1]["stream"] == prim["stream"]
         assert inst[1]["dataset_id"] == bodies[1]["dataset_id"]
+    # the synchronized tasklet's mapping over both stored demonstrations: the affine map (two are too few to
+    # hold one out), fitted on the stored resampled points
+    sync = tasklets["left.2"]
+    assert sync["type"] == "synchronized" and sync["mapping_reason"] is None
+    mapping = sync["mapping"]
+    assert mapping["kind"] == "affine" and mapping["demonstrations"] == 2 and mapping["network"] is None
+    assert mapping["affine"]["rms"] < 0.5e-3
 
 
 async def test_unknown_ids_are_404(api: Api) -> None:

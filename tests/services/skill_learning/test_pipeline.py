@@ -15,7 +15,7 @@ from services.skill_learning.core.events import TrackData
 from services.skill_learning.core.features import PlanarFeatures
 from services.skill_learning.core.knowledge import KB_FORMAT, DemonstrationFeatures, knowledge_base
 from services.skill_learning.core.pipeline import PipelineResult, crop_tracks, run_pipeline
-from services.skill_learning.core.tasks import EventType
+from services.skill_learning.core.tasks import EventType, Task, TaskletType
 from shared.errors import DemonstrationRejected, InvalidInput
 
 TOL = 0.05  # s, the issue's tolerance for primitive boundaries
@@ -162,6 +162,71 @@ def test_knowledge_base_of_two_demonstrations() -> None:
         assert after <= before and after == pytest.approx(prims[1]["alignment"]["rms"])
         assert after < 1.0e-3  # the same winding, to within a millimetre
         assert np.asarray(entry["mean_path"]) == pytest.approx((first.path + a) / 2)
+
+
+def sync_tasklet(task: Task) -> str:
+    ids = [t.id for tr in task.tracks for t in tr.tasklets if t.type is TaskletType.SYNCHRONIZED]
+    assert len(ids) == 1  # the built-in knot has one: the left hand following the right's winding
+    return str(ids[0])
+
+
+def test_knowledge_base_fits_the_synchronization_mapping_over_the_demonstrations() -> None:
+    task = knot_tying_task()
+    tid = sync_tasklet(task)
+    results = [result(s) for s in (0, 1, 2)]
+    kb = json.loads(
+        json.dumps(knowledge_base(task, [source(i + 1, r) for i, r in enumerate(results)]), allow_nan=False)
+    )
+    m = kb["tasklets"][tid]["mapping"]
+    assert kb["tasklets"][tid]["mapping_reason"] is None
+    assert m["frame"] == "displacement_from_span_start" and m["demonstrations"] == 3
+    # the generator's left hand follows the right's displacement linearly: the affine map is kept, with a
+    # held-out error at the tremor's level, and the network was trained and compared
+    assert m["kind"] == "affine" and m["network"] is not None
+    assert m["affine_error"] < 0.5e-3 and m["network_error"] >= 0.8 * m["affine_error"]
+    # applied to a demonstration's partner displacements, the map gives that demonstration's own follower
+    # displacements (the affine map of its own features, fitted on absolute points, would too)
+    aff = np.asarray(m["affine"]["matrix"])
+    for r in results:
+        f = r.to_json()["features"][tid]
+        p, q = np.asarray(f["partner_path"]), np.asarray(f["track_path"])
+        pred = (p - p[0]) @ aff[:, :3].T + aff[:, 3]
+        assert float(np.sqrt(np.mean(np.sum((pred - (q - q[0])) ** 2, axis=1)))) < 0.5e-3
+    # two demonstrations: no network to hold one out for
+    two = knowledge_base(task, [source(1, results[0]), source(2, results[1])])["tasklets"][tid]["mapping"]
+    assert two["kind"] == "affine" and two["network"] is None and "fewer than" in two["reason"]
+    # the same demonstrations, the same knowledge base
+    assert knowledge_base(task, [source(i + 1, r) for i, r in enumerate(results)])["tasklets"][tid]["mapping"] == m
+
+
+def test_knowledge_base_learns_a_dependency_the_affine_map_cannot_express() -> None:
+    """The follower's stored points replaced by a radial bulge of the partner's: the network is chosen, so the
+    knowledge base really fits the stored pairs."""
+    task = knot_tying_task()
+    tid = sync_tasklet(task)
+    sources = []
+    for i, seed in enumerate((0, 1, 2, 3)):
+        feats = {k: dict(v) for k, v in result(seed).to_json()["features"].items()}
+        p = np.asarray(feats[tid]["partner_path"])
+        d = p - p.mean(axis=0)
+        r = np.linalg.norm(d[:, :2], axis=1)
+        push = 0.006 * np.sin(math.pi * r / max(float(r.max()), 1e-6))
+        q = p + np.column_stack([push * d[:, 0] / np.maximum(r, 1e-9), push * d[:, 1] / np.maximum(r, 1e-9), push])
+        feats[tid]["track_path"] = q.tolist()
+        sources.append(DemonstrationFeatures(i + 1, 100 + i, feats))
+    m = knowledge_base(task, sources)["tasklets"][tid]["mapping"]
+    assert m["kind"] == "network", m["reason"]
+    assert m["network_error"] < 0.8 * m["affine_error"]
+
+
+def test_knowledge_base_without_stored_paths_names_why_there_is_no_mapping() -> None:
+    task = knot_tying_task()
+    tid = sync_tasklet(task)
+    feats = {k: dict(v) for k, v in result(0).to_json()["features"].items()}
+    del feats[tid]["partner_path"]
+    entry = knowledge_base(task, [DemonstrationFeatures(1, 2, feats), source(2, result(1))])["tasklets"][tid]
+    assert entry["mapping"] is None and "demonstration 1 of 2" in entry["mapping_reason"]
+    assert entry["mean"]["duration"] is not None  # the averages are still there
 
 
 def test_knowledge_base_without_demonstrations_and_with_missing_features() -> None:
