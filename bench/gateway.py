@@ -34,6 +34,7 @@ import argparse
 import asyncio
 import bisect
 import gc
+import os
 import tempfile
 import time
 from collections.abc import Sequence
@@ -47,9 +48,22 @@ from services.robot_gateway.arm import ArmRuntime
 from services.robot_gateway.gateway import Gateway
 from services.robot_gateway.settings import GatewaySettings
 from shared.cell import CellConfig, home_postures
+from shared.config import ServiceSettings
+from shared.realtime import enter_realtime
 from shared.schemas.state import OperatingState
 
 PERIOD = 0.003
+
+
+def _steal_s() -> float | None:
+    """CPU time (s, all cores) the hypervisor gave to others while this machine wanted it (/proc/stat)."""
+    try:
+        fields = Path("/proc/stat").read_text().split("\n", 1)[0].split()
+        return int(fields[8]) / os.sysconf("SC_CLK_TCK")
+    except (OSError, IndexError, ValueError):
+        return None
+
+
 WARMUP = 1.0
 
 
@@ -142,9 +156,11 @@ async def _run(seconds: float, collision: bool) -> None:
             ]
             await asyncio.sleep(WARMUP)
             before = await asyncio.to_thread(_controller_counts, url)
+            steal0 = _steal_s()
             ticks0 = {rt.name: rt.ticks for rt in arms}
             t_window = time.perf_counter()
             rejected = await asyncio.gather(*tasks)
+            steal1 = _steal_s()
             after = await asyncio.to_thread(_controller_counts, url)
             faulted = [rt.name for rt in arms if rt.sm.state is OperatingState.FAULT]
             lat_all, tick_all = [], []
@@ -157,13 +173,22 @@ async def _run(seconds: float, collision: bool) -> None:
                 tick_all.append(tick)
                 cyc = after[rt.name][0] - before[rt.name][0]
                 mis = after[rt.name][1] - before[rt.name][1]
+                sim_late = after[rt.name][2] - before[rt.name][2]
+                mis_late = after[rt.name][3] - before[rt.name][3]
                 p50 = np.percentile(lat, 50) * 1e6 if lat.size else float("nan")
                 print(
                     f"  {rt.name}: calls {len(c)} rejected {rej} controller cycles {cyc} missed {mis} "
+                    f"(simulator late {sim_late} ticks, {mis_late} of the misses there) "
                     f"latency p50 {p50:.0f} us ticks {tick.size} late>period {int(np.sum(tick > PERIOD))}"
                 )
+            if steal0 is not None and steal1 is not None:
+                print(f"  steal: {1e3 * (steal1 - steal0):.0f} ms of CPU time the hypervisor took during the window")
             if faulted:
                 print(f"  faulted: {', '.join(faulted)}")
+                # what the simulated controllers said meanwhile (its log goes with the temporary directory)
+                sim_log = (Path(tmp) / "sim.log").read_text(errors="replace").splitlines()
+                for line in sim_log[-8:]:
+                    print(f"  sim: {line}")
             await gateway.stop()
         finally:
             proc.terminate()
@@ -193,5 +218,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--seconds", type=float, default=60.0, help="measured streaming time")
     parser.add_argument("--no-collision", action="store_true", help="collision checking off (for comparison)")
     args = parser.parse_args(list(argv or []))
+    # As the service's entry point does (shared.realtime); the simulated cell's process asks for its own.
+    sched = enter_realtime(ServiceSettings().realtime_priority, what="the gateway's control loop (bench)")
+    print(f"  scheduling: {sched.policy} priority {sched.priority} ({sched.reason})")
     asyncio.run(_run(args.seconds, not args.no_collision))
     return 0

@@ -87,7 +87,7 @@ async def _read(root: Path) -> float:
     sessions = session_factory(engine)
     rng = np.random.default_rng(0)
     start = 1.7e9
-    t = start + np.arange(60_000) * 1e-3
+    t = start + np.arange(60_000, dtype=np.float64) * 1e-3
     values = np.column_stack(
         [np.sin(t - start + p) for p in rng.uniform(0, 6, size=3)] + [np.ones_like(t)] + [np.zeros((t.size, 4))]
     )

@@ -37,6 +37,8 @@ import numpy as np
 from services.robot_gateway.adapters.base import Status
 from services.robot_gateway.adapters.melfa import MelfaAdapter
 from shared.cell import CellConfig, home_postures
+from shared.config import ServiceSettings
+from shared.realtime import enter_realtime
 
 REPO = Path(__file__).resolve().parents[1]
 PERIOD = 0.003
@@ -68,6 +70,8 @@ def _start_sim(data_dir: Path, cycle: float) -> tuple[subprocess.Popen[bytes], s
         ARAMIS_DEVICE_SIM_EPHEMERAL="1",
         ARAMIS_DEVICE_SIM_MELFA_CYCLE=str(cycle),
         ARAMIS_LOG_LEVEL="WARNING",
+        # the bench's own scheduling choice (shared.realtime) for the simulated controllers too
+        ARAMIS_REALTIME_PRIORITY=str(ServiceSettings().realtime_priority),
     )
     log = (data_dir / "sim.log").open("wb")
     proc = subprocess.Popen(
@@ -109,11 +113,16 @@ async def _control(adapter: MelfaAdapter, q0: np.ndarray, phase: float, until: f
         await asyncio.sleep(max(0.0, delay))
 
 
-def _controller_counts(url: str) -> dict[str, tuple[int, int]]:
+def _controller_counts(url: str) -> dict[str, tuple[int, int, int, int]]:
+    """Per arm: the simulated controller's (cycles, missed, late_ticks, missed_when_late)."""
     status = _get(f"{url}/status")
     assert status is not None
     devices: dict[str, dict[str, int]] = status["devices"]  # type: ignore[assignment]
-    return {n.split(".")[0]: (d["cycles"], d["missed"]) for n, d in devices.items() if n.endswith(".controller")}
+    return {
+        n.split(".")[0]: (d["cycles"], d["missed"], d["late_ticks"], d["missed_when_late"])
+        for n, d in devices.items()
+        if n.endswith(".controller")
+    }
 
 
 async def _run(seconds: float, cycle: float) -> None:
@@ -143,8 +152,10 @@ async def _run(seconds: float, cycle: float) -> None:
                 latencies.append(lat)
                 c = after[a.name][0] - before[a.name][0]
                 m = after[a.name][1] - before[a.name][1]
+                sl, ml = (after[a.name][k] - before[a.name][k] for k in (2, 3))
                 print(
-                    f"  {a.name}: cycles {c} missed {m} sent {a.sent} replies {a.replies} "
+                    f"  {a.name}: cycles {c} missed {m} (simulator late {sl} ticks, {ml} of the misses there) "
+                    f"sent {a.sent} replies {a.replies} "
                     f"reply p50 {np.percentile(lat, 50) * 1e6:.0f} us max {lat.max() * 1e6:.0f} us late ticks {lt}"
                 )
             for a in adapters:
@@ -163,5 +174,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--seconds", type=float, default=60.0, help="measured streaming time")
     parser.add_argument("--cycle", type=float, default=0.00711, help="MELFA real-time cycle, s")
     args = parser.parse_args(list(argv or []))
+    # As the service's entry point does (shared.realtime); the simulated cell's process asks for its own.
+    sched = enter_realtime(ServiceSettings().realtime_priority, what="the MXT client's control loop (bench)")
+    print(f"  scheduling: {sched.policy} priority {sched.priority} ({sched.reason})")
     asyncio.run(_run(args.seconds, args.cycle))
     return 0

@@ -42,6 +42,13 @@ class ServiceSettings(BaseSettings):
     )
     cell: str = Field(default=DEFAULT_CELL, description="built-in cell name or path to a cell TOML file")
     log_level: str = Field(default="INFO")
+    realtime_priority: int = Field(
+        default=0,
+        ge=0,
+        le=99,
+        description="SCHED_FIFO priority (1-99) for the control loops of the robot gateway and the simulated "
+        "cell, where the system allows it; 0 = ordinary scheduling (see shared.realtime before switching it on)",
+    )
 
     @field_validator("data_dir")
     @classmethod

@@ -19,6 +19,7 @@ from services.http import install_error_handlers
 from shared.bus import open_bus
 from shared.cell import load_cell
 from shared.health import publish_heartbeats
+from shared.realtime import enter_realtime
 
 SERVICE = "device_sim"
 log = logging.getLogger(__name__)
@@ -66,6 +67,9 @@ def create_app(settings: DeviceSimSettings | None = None) -> FastAPI:
 def main() -> None:
     settings = DeviceSimSettings()
     logging.basicConfig(level=settings.log_level, format="%(asctime)s %(name)s %(levelname)s %(message)s")
+    # The process's own thread runs the event loop and with it every control cycle; only the
+    # service's entry point asks for it (an app served inside another process, a test, does not).
+    enter_realtime(settings.realtime_priority, what="the simulated cell's controller loop")
     uvicorn.run(
         create_app(settings),
         host=settings.device_sim_host,

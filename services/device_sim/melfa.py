@@ -27,7 +27,15 @@ Behaviour, and the choices made where the thesis leaves it open:
   tick steps the :class:`~services.device_sim.servo.JointServo` (command
   filter ``tau``, the arm's velocity and acceleration limits). ``cycles``
   counts ticks in the real-time mode, ``missed`` those ticks without a MOVE
-  since the previous one.
+  since the previous one. A MOVE belongs to the cycle in which it reached the
+  socket, by the kernel's receive time (``SO_TIMESTAMPNS``), and takes effect
+  at that cycle's end: a tick this process runs late still counts what the
+  client sent in time, and a MOVE read early is not applied early, as with a
+  controller whose cycle is hardware-timed. ``late_ticks`` counts the ticks
+  that started more than half a cycle late (this process was not scheduled in
+  time) and ``missed_when_late`` the misses on such a tick or right after one:
+  with receive times, those are cycles in which no MOVE reached the socket
+  while this process was stalled too, i.e. the whole machine was.
 * **Watchdog.** It is armed by the first MOVE after ``RUN``; ``watchdog_cycles``
   ticks in a row without one switch the servo off, end the mode and latch an
   alarm. So do a joint leaving its limits and :meth:`emergency_stop`.
@@ -49,8 +57,13 @@ Behaviour, and the choices made where the thesis leaves it open:
 from __future__ import annotations
 
 import asyncio
+import collections
 import contextlib
 import re
+import socket
+import struct
+import sys
+import time
 from enum import IntEnum
 from typing import Any
 
@@ -110,16 +123,78 @@ class _CommandError(Exception):
         self.number = number
 
 
-class _Udp(asyncio.DatagramProtocol):
-    def __init__(self, owner: MelfaController) -> None:
+_TIMESPEC = struct.Struct("@qq")  # struct timespec of SCM_TIMESTAMPNS on 64-bit Linux
+# Python's socket module does not export it: asm-generic/socket.h's SO_TIMESTAMPNS (= SCM_TIMESTAMPNS),
+# 35 on the 64-bit Linux ports (x86-64, arm64, riscv64, ppc64, s390x); elsewhere the read time stands in.
+_SO_TIMESTAMPNS = getattr(
+    socket, "SO_TIMESTAMPNS", 35 if sys.platform == "linux" and struct.calcsize("P") == 8 else None
+)
+_SCM_TIMESTAMPNS = getattr(socket, "SCM_TIMESTAMPNS", _SO_TIMESTAMPNS)
+
+
+class _RealtimeSocket:
+    """The real-time UDP socket, read with each datagram's kernel receive time (``SO_TIMESTAMPNS``).
+
+    The time stamp is taken when the datagram reaches the socket, whatever this process was doing, and is
+    returned on ``time.monotonic()``'s clock. Where the option is missing, the time of reading stands in.
+    """
+
+    def __init__(self, owner: MelfaController, host: str, port: int) -> None:
         self.owner = owner
+        self.loop = asyncio.get_running_loop()
+        sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        try:
+            sock.setblocking(False)
+            sock.bind((host, port))
+            self.stamped = False
+            if _SO_TIMESTAMPNS is not None:
+                with contextlib.suppress(OSError):
+                    sock.setsockopt(socket.SOL_SOCKET, _SO_TIMESTAMPNS, 1)
+                    self.stamped = True
+            self.loop.add_reader(sock.fileno(), self.drain)
+        except BaseException:
+            sock.close()
+            raise
+        self.sock: socket.socket | None = sock
+        self.port = int(sock.getsockname()[1])
+        self._ancillary = socket.CMSG_SPACE(_TIMESPEC.size)
 
-    def datagram_received(self, data: bytes, addr: tuple[str | Any, int]) -> None:
-        self.owner._on_datagram(data, addr)
+    def drain(self) -> None:
+        """Hand every datagram waiting on the socket to the controller, oldest first."""
+        while (sock := self.sock) is not None:
+            try:
+                data, ancdata, _flags, addr = sock.recvmsg(2048, self._ancillary)
+            except (BlockingIOError, InterruptedError):
+                return
+            except OSError as exc:
+                # A client that went away makes the kernel report ICMP unreachable here; not our fault.
+                self.owner.log.warning(f"UDP error: {exc}")
+                continue
+            self.owner._on_datagram(data, addr, self._arrival(ancdata))
 
-    def error_received(self, exc: Exception) -> None:
-        # A client that went away makes the kernel report ICMP unreachable here; not our fault.
-        self.owner.log.warning(f"UDP error: {exc}")
+    def _arrival(self, ancdata: list[tuple[int, int, bytes]]) -> float:
+        now = time.monotonic()
+        for level, kind, payload in ancdata:
+            if level == socket.SOL_SOCKET and kind == _SCM_TIMESTAMPNS and len(payload) >= _TIMESPEC.size:
+                sec, nsec = _TIMESPEC.unpack_from(payload)
+                # wall-clock stamp -> monotonic: both clocks advance together over the microseconds between
+                age = time.time() - (sec + 1e-9 * nsec)
+                return now - min(max(float(age), 0.0), 1.0)
+        return now
+
+    def sendto(self, payload: bytes, addr: tuple[str | Any, int]) -> None:
+        if self.sock is None:
+            return
+        try:
+            self.sock.sendto(payload, addr)
+        except OSError as exc:  # a full send buffer or a vanished client: the reply is lost, as on a wire
+            self.owner.log.warning(f"UDP send to {addr}: {exc}")
+
+    def close(self) -> None:
+        sock, self.sock = self.sock, None
+        if sock is not None:
+            self.loop.remove_reader(sock.fileno())
+            sock.close()
 
 
 class MelfaController:
@@ -169,18 +244,24 @@ class MelfaController:
         self.faults = Faults()
         self.cycles = 0  # ticks in the real-time mode
         self.missed = 0  # real-time ticks without a MOVE since the previous tick
+        # Real-time ticks that ran more than half a cycle behind their deadline (this process was
+        # descheduled), and the missed ticks among them and right after them (see the docstring).
+        self.late_ticks = 0
+        self.missed_when_late = 0
+        self._late_prev = False
         self.ccount = 0  # the controller's cycle counter (every tick)
         self.estop = False
         self._servo_on = False
         self._alarm: tuple[int, str] | None = None
         self._rt = False
         self._rt_armed = False  # the watchdog runs from the first MOVE after RUN
-        self._fresh = False
+        # MOVE commands not yet taken by a cycle: (kernel receive time, joints), oldest first
+        self._moves: collections.deque[tuple[float, FloatArray]] = collections.deque()
         self._idle_ticks = 0
         self._owner: asyncio.StreamWriter | None = None  # holder of the operation rights
         self._writers: set[asyncio.StreamWriter] = set()
         self._server: asyncio.Server | None = None
-        self._udp: asyncio.DatagramTransport | None = None
+        self._udp: _RealtimeSocket | None = None
         self._ticker: asyncio.Task[None] | None = None
         self._reply = bytearray(mxt.MXT_SIZE)
 
@@ -255,6 +336,8 @@ class MelfaController:
             "q": self.servo.q.tolist(),
             "cycles": self.cycles,
             "missed": self.missed,
+            "late_ticks": self.late_ticks,
+            "missed_when_late": self.missed_when_late,
             "ccount": self.ccount,
             "tcp": list(self.tcp_address),
             "udp": list(self.udp_address),
@@ -298,12 +381,8 @@ class MelfaController:
         self.log.info("restarted")
 
     async def _open_udp(self) -> None:
-        loop = asyncio.get_running_loop()
-        transport, _ = await loop.create_datagram_endpoint(
-            lambda: _Udp(self), local_addr=(self.host, self.realtime_port)
-        )
-        self._udp = transport
-        self.realtime_port = transport.get_extra_info("sockname")[1]
+        self._udp = _RealtimeSocket(self, self.host, self.realtime_port)
+        self.realtime_port = self._udp.port
 
     def _close_udp(self) -> None:
         if self._udp is not None:
@@ -341,37 +420,55 @@ class MelfaController:
             self.log.info(f"real-time mode left: {why}")
         self._rt = False
         self._rt_armed = False
-        self._fresh = False
+        self._moves.clear()
         self._idle_ticks = 0
 
     # -- the controller cycle -------------------------------------------
 
     async def _run_ticks(self) -> None:
-        loop = asyncio.get_running_loop()
-        deadline = loop.time()
+        # On time.monotonic(), the clock of the datagrams' receive times (an event loop's own clock
+        # may be coarser: uvloop's counts milliseconds).
+        deadline = time.monotonic()
         while True:
             deadline += self.cycle
-            delay = deadline - loop.time()
+            delay = deadline - time.monotonic()
             if delay < -10 * self.cycle:
                 # Far behind (a stalled machine): restart the grid instead of a burst of ticks.
-                deadline = loop.time()
+                deadline = time.monotonic()
             # Yield even when late: the datagrams that arrived during a stall are processed
             # between the catch-up ticks, so the watchdog judges what the client sent, not
             # how long this process was descheduled.
             await asyncio.sleep(max(delay, 0.0))
-            self._tick()
+            self._tick(deadline)
 
-    def _tick(self) -> None:
+    def _tick(self, deadline: float) -> None:
+        """The cycle that ends at ``deadline`` (monotonic s): it takes the MOVEs received up to then.
+
+        A MOVE belongs to the cycle in which it reached the socket (its kernel receive time), not to the
+        one that happened to read it: a cycle run late because this process was descheduled still counts
+        what the client sent in time, as a controller with a hardware-timed cycle would.
+        """
+        late = time.monotonic() - deadline > 0.5 * self.cycle
+        if self._udp is not None:
+            # What arrived since the loop last polled the socket, answered with the state before this
+            # cycle, as if read when it came.
+            self._udp.drain()
         self.ccount = (self.ccount + 1) & 0xFFFFFFFF
         if self._rt:
             self.cycles += 1
-            if self._fresh:
+            self.late_ticks += late
+            command: FloatArray | None = None
+            while self._moves and self._moves[0][0] <= deadline:
+                command = self._moves.popleft()[1]
+            if command is not None:
+                self.servo.set_command(command)
                 self._idle_ticks = 0
             else:
                 self.missed += 1
+                self.missed_when_late += late or self._late_prev
                 if self._rt_armed:
                     self._idle_ticks += 1
-            self._fresh = False
+            self._late_prev = late
             if self._rt_armed and self._idle_ticks >= self.watchdog_cycles:
                 self._raise_alarm(
                     MelfaError.REALTIME_TIMEOUT,
@@ -387,7 +484,7 @@ class MelfaController:
 
     # -- real-time datagrams --------------------------------------------
 
-    def _on_datagram(self, data: bytes, addr: tuple[str | Any, int]) -> None:
+    def _on_datagram(self, data: bytes, addr: tuple[str | Any, int], arrival: float | None = None) -> None:
         try:
             packet = mxt.decode(data)
         except InvalidInput as exc:
@@ -404,8 +501,8 @@ class MelfaController:
             if not np.all(np.isfinite(q)):
                 self.log.reject(f"datagram from {addr}: non-finite joint command")
                 return
-            self.servo.set_command(q)
-            self._fresh = True
+            # the cycle in which it arrived applies it (see _tick)
+            self._moves.append((time.monotonic() if arrival is None else arrival, q))
             self._rt_armed = True
         self._send_reply(packet, addr)
         if packet.command == mxt.MXT_CMD_END:
@@ -467,7 +564,7 @@ class MelfaController:
 
     def _sendto(self, payload: bytes, addr: tuple[str | Any, int]) -> None:
         # The socket may have been closed by a restart while a delayed reply waited.
-        if self._udp is not None and not self._udp.is_closing():
+        if self._udp is not None:
             self._udp.sendto(payload, addr)
 
     # -- data link ---------------------------------------------------------
@@ -577,7 +674,7 @@ class MelfaController:
         self.servo.reset()
         self._rt = True
         self._rt_armed = False
-        self._fresh = False
+        self._moves.clear()
         self._idle_ticks = 0
         self.log.info(f"real-time mode entered: program {self.program}")
         return ""

@@ -19,6 +19,7 @@ from services.robot_gateway.settings import GatewaySettings
 from shared.bus import open_bus
 from shared.cell import CellConfig, load_cell
 from shared.health import publish_heartbeats
+from shared.realtime import enter_realtime
 from shared.schemas.state import OperatingState
 
 SERVICE = "robot_gateway"
@@ -65,6 +66,9 @@ def create_app(settings: GatewaySettings | None = None, *, cell: CellConfig | No
 def main() -> None:
     settings = GatewaySettings()
     logging.basicConfig(level=settings.log_level, format="%(asctime)s %(name)s %(levelname)s %(message)s")
+    # The process's own thread runs the event loop and with it every control cycle; only the
+    # service's entry point asks for it (an app served inside another process, a test, does not).
+    enter_realtime(settings.realtime_priority, what="the robot gateway's control loop")
     uvicorn.run(
         create_app(settings),
         host=settings.robot_gateway_host,

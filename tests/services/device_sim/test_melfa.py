@@ -278,3 +278,49 @@ async def test_restart_cuts_clients_and_reopens_udp(sim: MelfaController, link: 
         assert (await rt.reply()).tcount == 3
     finally:
         writer.close()
+
+
+async def test_a_move_counts_for_the_cycle_it_arrived_in_however_late_the_cycle_runs(
+    sim: MelfaController, link: Link, rt: Rt
+) -> None:
+    """The cycle is judged on receive times, as a hardware-timed controller's: this process running a cycle
+    late (here: a second late, called by hand) does not turn a command that came in time into a miss."""
+    await enter_realtime(link)
+    assert rt.transport is not None
+    addr = rt.transport.get_extra_info("sockname")
+    q = sim.q.tolist()
+    target = list(q)
+    target[5] += 0.01
+    packet = mxt.encode(move(target))
+    # No await below: the controller's own cycle task cannot run in between.
+    d0 = time.monotonic() - 1.0
+    cycles0, missed0, late0 = sim.cycles, sim.missed, sim.late_ticks
+    sim._on_datagram(packet, addr, d0 - 0.001)  # in time for the cycle ending at d0
+    sim._tick(d0)
+    assert (sim.cycles - cycles0, sim.missed - missed0, sim.late_ticks - late0) == (1, 0, 1)
+    assert sim.servo.command[5] == pytest.approx(target[5], abs=1e-6)  # applied by that cycle
+    target[5] += 0.01
+    sim._on_datagram(mxt.encode(move(target)), addr, d0 + CYCLE + 0.001)  # just after the next deadline
+    sim._tick(d0 + CYCLE)
+    assert sim.missed - missed0 == 1  # that cycle got nothing in time
+    assert sim.servo.command[5] == pytest.approx(target[5] - 0.01, abs=1e-6)  # nor applied it early
+    assert sim.missed_when_late >= 1
+    sim._tick(d0 + 2 * CYCLE)
+    assert sim.missed - missed0 == 1 and sim.servo.command[5] == pytest.approx(target[5], abs=1e-6)
+
+
+async def test_the_receive_time_is_the_kernels_not_the_time_of_reading(
+    sim: MelfaController, link: Link, rt: Rt
+) -> None:
+    await enter_realtime(link)
+    assert sim._udp is not None
+    if not sim._udp.stamped:
+        pytest.skip("no SO_TIMESTAMPNS on this platform")
+    sent = time.monotonic()
+    rt.send(move(sim.q.tolist()))
+    time.sleep(0.05)  # a stalled controller process: the datagram waits in the socket meanwhile
+    read = time.monotonic()
+    sim._udp.drain()
+    assert sim._moves, "the datagram was read"
+    arrival = sim._moves[-1][0]
+    assert sent - 0.002 <= arrival < read - 0.04  # stamped on arrival, well before it was read

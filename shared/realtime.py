@@ -1,0 +1,97 @@
+"""Real-time scheduling, on request, for the processes that run control cycles (thesis 3.5: one control
+thread per manipulator every 3 ms).
+
+The robot gateway's control tasks and the simulated controllers run on the event loop of their process's
+main thread. With ``realtime_priority`` above 0 (``ARAMIS_REALTIME_PRIORITY``), the service's entry point
+asks for ``SCHED_FIFO`` at that priority for that thread before the loop starts, as ros2_control's
+controller manager does, for lab machines (a PREEMPT_RT kernel, cores of their own) where the ordinary
+scheduler is what delays a cycle.
+
+* ``SCHED_RESET_ON_FORK`` goes with it: every task the thread creates afterwards, worker threads
+  included, starts with ordinary scheduling (Linux applies the flag to threads as to processes). So an
+  embedded ``nats-server``, the executor's threads and uvloop's workers never inherit a real-time policy
+  they were not written for. A thread that holds the GIL for long would then delay the loop; none does.
+* BLAS is limited to one thread once real-time is granted: OpenBLAS's worker threads spin while they wait
+  for work, and the control thread waiting on a worker that ordinary scheduling has put aside spins at
+  real-time priority until the kernel's real-time throttling (``sched_rt_runtime_us``, 95 % of each
+  second) stops every real-time task of the machine for the rest of the second. Seen here: all arms
+  faulted with "controller silent".
+* Not permitted (no ``CAP_SYS_NICE`` and an ``RLIMIT_RTPRIO`` below the priority), or not Linux: the
+  process runs on with ordinary scheduling and a warning says so and how to allow it; a control loop is
+  not refused for it, it is only less punctual.
+
+Off by default (0). On the 2-core virtual machine this project is developed on, the residual missed
+controller cycles come from the hypervisor taking both cores at once (steal time), which no guest
+scheduling can prevent: ``aramis bench gateway`` showed no gain from real-time scheduling there, and
+real-time throttling turned a spin into a 60 ms stop of every arm. Measure before switching it on.
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+from dataclasses import dataclass
+
+log = logging.getLogger(__name__)
+
+MAX_PRIORITY = 99  # Linux SCHED_FIFO range 1..99
+
+
+@dataclass(frozen=True)
+class SchedulingResult:
+    """What :func:`enter_realtime` got: ``policy`` ``"fifo"`` or ``"other"``, the priority, and why."""
+
+    policy: str
+    priority: int
+    reason: str
+
+
+def current_policy() -> tuple[str, int]:
+    """The calling thread's policy (``"fifo"``, ``"rr"``, ``"other"``, ...) and its real-time priority."""
+    if not hasattr(os, "sched_getscheduler"):
+        return "other", 0
+    pol = os.sched_getscheduler(0) & ~getattr(os, "SCHED_RESET_ON_FORK", 0)
+    names = {os.SCHED_FIFO: "fifo", os.SCHED_RR: "rr", os.SCHED_OTHER: "other"}
+    return names.get(pol, str(pol)), int(os.sched_getparam(0).sched_priority)
+
+
+def _single_threaded_blas() -> None:
+    import numpy  # noqa: F401  (loads the BLAS library, so that there is one to limit)
+
+    try:
+        from threadpoolctl import threadpool_limits
+    except ImportError:  # a dependency; without it, say what is at stake
+        log.warning("threadpoolctl is missing: BLAS may use worker threads next to the real-time loop")
+        return
+    threadpool_limits(limits=1, user_api="blas")  # for the life of the process: never restored
+
+
+def enter_realtime(priority: int, *, what: str) -> SchedulingResult:
+    """Ask for ``SCHED_FIFO`` at ``priority`` (1-99) for the calling thread; 0 asks nothing.
+
+    ``what`` names the loop in the log line. Never raises for a refusal: the result says what was got.
+    """
+    if not 0 <= priority <= MAX_PRIORITY:
+        raise ValueError(f"realtime_priority must be within 0..{MAX_PRIORITY}, got {priority}")
+    if priority == 0:
+        return SchedulingResult("other", 0, "off (realtime_priority 0)")
+    if not hasattr(os, "sched_setscheduler"):
+        reason = "this platform has no SCHED_FIFO"
+        log.warning("%s runs with ordinary scheduling: %s", what, reason)
+        return SchedulingResult("other", 0, reason)
+    policy = os.SCHED_FIFO | getattr(os, "SCHED_RESET_ON_FORK", 0)
+    try:
+        os.sched_setscheduler(0, policy, os.sched_param(priority))
+    except OSError as exc:
+        reason = (
+            f"SCHED_FIFO {priority} refused ({exc.strerror}); allow it with CAP_SYS_NICE or "
+            f"'ulimit -r {priority}' (rtprio in /etc/security/limits.conf), or set ARAMIS_REALTIME_PRIORITY=0"
+        )
+        log.warning("%s runs with ordinary scheduling: %s", what, reason)
+        return SchedulingResult("other", 0, reason)
+    _single_threaded_blas()
+    log.info("%s runs with SCHED_FIFO priority %d", what, priority)
+    return SchedulingResult("fifo", priority, "granted")
+
+
+__all__ = ["MAX_PRIORITY", "SchedulingResult", "current_policy", "enter_realtime"]
