@@ -457,11 +457,12 @@ class MelfaController:
         if self._rt:
             self.cycles += 1
             self.late_ticks += late
-            command: FloatArray | None = None
+            taken = 0
             while self._moves and self._moves[0][0] <= deadline:
-                command = self._moves.popleft()[1]
-            if command is not None:
-                self.servo.set_command(command)
+                # each in the order it came, as the controller reads them; the newest stands
+                self.servo.set_command(self._moves.popleft()[1])
+                taken += 1
+            if taken:
                 self._idle_ticks = 0
             else:
                 self.missed += 1
