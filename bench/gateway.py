@@ -53,6 +53,7 @@ from shared.realtime import enter_realtime
 from shared.schemas.state import OperatingState
 
 PERIOD = 0.003
+WARMUP = 1.0
 
 
 def _steal_s() -> float | None:
@@ -62,9 +63,6 @@ def _steal_s() -> float | None:
         return int(fields[8]) / os.sysconf("SC_CLK_TCK")
     except (OSError, IndexError, ValueError):
         return None
-
-
-WARMUP = 1.0
 
 
 def _timed(obj: Any, name: str, into: list[float]) -> None:
@@ -171,14 +169,11 @@ async def _run(seconds: float, collision: bool) -> None:
                 tick = lateness[max(0, lateness.size - (rt.ticks - ticks0[rt.name])) :]
                 lat_all.append(lat)
                 tick_all.append(tick)
-                cyc = after[rt.name][0] - before[rt.name][0]
-                mis = after[rt.name][1] - before[rt.name][1]
-                sim_late = after[rt.name][2] - before[rt.name][2]
-                mis_late = after[rt.name][3] - before[rt.name][3]
+                d = after[rt.name] - before[rt.name]
                 p50 = np.percentile(lat, 50) * 1e6 if lat.size else float("nan")
                 print(
-                    f"  {rt.name}: calls {len(c)} rejected {rej} controller cycles {cyc} missed {mis} "
-                    f"(simulator late {sim_late} ticks, {mis_late} of the misses there) "
+                    f"  {rt.name}: calls {len(c)} rejected {rej} controller cycles {d.cycles} missed {d.missed} "
+                    f"(simulator late {d.late_ticks} ticks, {d.missed_when_late} of the misses there) "
                     f"latency p50 {p50:.0f} us ticks {tick.size} late>period {int(np.sum(tick > PERIOD))}"
                 )
             if steal0 is not None and steal1 is not None:
@@ -203,7 +198,7 @@ async def _run(seconds: float, collision: bool) -> None:
         f"  collision_check: {checks.size} checks p50 {np.percentile(checks, 50):.0f} us "
         f"p99 {np.percentile(checks, 99):.0f} us (whole cell, one arm's pairs)"
     )
-    missed = sum(after[n][1] - before[n][1] for n in after)
+    missed = sum((after[n] - before[n]).missed for n in after)
     lat = np.concatenate(lat_all) * 1e6
     tick = np.concatenate(tick_all) * 1e6
     print(

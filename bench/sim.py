@@ -31,6 +31,7 @@ import time
 import urllib.request
 from collections.abc import Sequence
 from pathlib import Path
+from typing import NamedTuple
 
 import numpy as np
 
@@ -113,16 +114,25 @@ async def _control(adapter: MelfaAdapter, q0: np.ndarray, phase: float, until: f
         await asyncio.sleep(max(0.0, delay))
 
 
-def _controller_counts(url: str) -> dict[str, tuple[int, int, int, int]]:
-    """Per arm: the simulated controller's (cycles, missed, late_ticks, missed_when_late)."""
+class Counts(NamedTuple):
+    """A simulated MELFA controller's counters (services.device_sim.melfa)."""
+
+    cycles: int
+    missed: int
+    late_ticks: int
+    missed_when_late: int
+
+    def __sub__(self, other: tuple[int, ...]) -> Counts:
+        return Counts(*(a - b for a, b in zip(self, other, strict=True)))
+
+
+def _controller_counts(url: str) -> dict[str, Counts]:
+    """Per arm, its simulated controller's counters now."""
     status = _get(f"{url}/status")
     assert status is not None
     devices: dict[str, dict[str, int]] = status["devices"]  # type: ignore[assignment]
-    return {
-        n.split(".")[0]: (d["cycles"], d["missed"], d["late_ticks"], d["missed_when_late"])
-        for n, d in devices.items()
-        if n.endswith(".controller")
-    }
+    controllers = {n.split(".")[0]: d for n, d in devices.items() if n.endswith(".controller")}
+    return {arm: Counts(*(d[f] for f in Counts._fields)) for arm, d in controllers.items()}
 
 
 async def _run(seconds: float, cycle: float) -> None:
@@ -150,11 +160,10 @@ async def _run(seconds: float, cycle: float) -> None:
             for a, lt in zip(adapters, late, strict=True):
                 lat = a.reply_latencies()[-(a.replies - n0[a.name]) :]
                 latencies.append(lat)
-                c = after[a.name][0] - before[a.name][0]
-                m = after[a.name][1] - before[a.name][1]
-                sl, ml = (after[a.name][k] - before[a.name][k] for k in (2, 3))
+                d = after[a.name] - before[a.name]
                 print(
-                    f"  {a.name}: cycles {c} missed {m} (simulator late {sl} ticks, {ml} of the misses there) "
+                    f"  {a.name}: cycles {d.cycles} missed {d.missed} "
+                    f"(simulator late {d.late_ticks} ticks, {d.missed_when_late} of the misses there) "
                     f"sent {a.sent} replies {a.replies} "
                     f"reply p50 {np.percentile(lat, 50) * 1e6:.0f} us max {lat.max() * 1e6:.0f} us late ticks {lt}"
                 )
@@ -163,8 +172,8 @@ async def _run(seconds: float, cycle: float) -> None:
         finally:
             proc.terminate()
             proc.wait(timeout=10)
-    cycles = sum(after[a.name][0] - before[a.name][0] for a in adapters)
-    missed = sum(after[a.name][1] - before[a.name][1] for a in adapters)
+    cycles = sum((after[a.name] - before[a.name]).cycles for a in adapters)
+    missed = sum((after[a.name] - before[a.name]).missed for a in adapters)
     p99 = np.percentile(np.concatenate(latencies), 99) * 1e6
     print(f"melfa: {len(adapters)} arms {seconds:g} s cycles {cycles} missed {missed} reply p99 {p99:.0f} us")
 

@@ -14,8 +14,9 @@ scheduler is what delays a cycle.
 * BLAS is limited to one thread once real-time is granted: OpenBLAS's worker threads spin while they wait
   for work, and the control thread waiting on a worker that ordinary scheduling has put aside spins at
   real-time priority until the kernel's real-time throttling (``sched_rt_runtime_us``, 95 % of each
-  second) stops every real-time task of the machine for the rest of the second. Seen here: all arms
-  faulted with "controller silent".
+  second) stops every real-time task of the machine for the rest of the second. Seen here once the
+  throttling had set in (the kernel logged it): all arms faulted with "controller silent", most likely
+  for this reason; with one BLAS thread the same run did not fault.
 * Not permitted (no ``CAP_SYS_NICE`` and an ``RLIMIT_RTPRIO`` below the priority), or not Linux: the
   process runs on with ordinary scheduling and a warning says so and how to allow it; a control loop is
   not refused for it, it is only less punctual.
@@ -57,12 +58,8 @@ def current_policy() -> tuple[str, int]:
 
 def _single_threaded_blas() -> None:
     import numpy  # noqa: F401  (loads the BLAS library, so that there is one to limit)
+    from threadpoolctl import threadpool_limits
 
-    try:
-        from threadpoolctl import threadpool_limits
-    except ImportError:  # a dependency; without it, say what is at stake
-        log.warning("threadpoolctl is missing: BLAS may use worker threads next to the real-time loop")
-        return
     threadpool_limits(limits=1, user_api="blas")  # for the life of the process: never restored
 
 

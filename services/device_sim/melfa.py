@@ -435,9 +435,8 @@ class MelfaController:
             if delay < -10 * self.cycle:
                 # Far behind (a stalled machine): restart the grid instead of a burst of ticks.
                 deadline = time.monotonic()
-            # Yield even when late: the datagrams that arrived during a stall are processed
-            # between the catch-up ticks, so the watchdog judges what the client sent, not
-            # how long this process was descheduled.
+            # Yield even when late, so that the rest of the loop runs between catch-up ticks; each
+            # tick reads the socket itself and judges by receive times (see _tick).
             await asyncio.sleep(max(delay, 0.0))
             self._tick(deadline)
 
@@ -485,7 +484,8 @@ class MelfaController:
 
     # -- real-time datagrams --------------------------------------------
 
-    def _on_datagram(self, data: bytes, addr: tuple[str | Any, int], arrival: float | None = None) -> None:
+    def _on_datagram(self, data: bytes, addr: tuple[str | Any, int], arrival: float) -> None:
+        """One real-time datagram that reached the socket at ``arrival`` (monotonic s)."""
         try:
             packet = mxt.decode(data)
         except InvalidInput as exc:
@@ -503,7 +503,7 @@ class MelfaController:
                 self.log.reject(f"datagram from {addr}: non-finite joint command")
                 return
             # the cycle in which it arrived applies it (see _tick)
-            self._moves.append((time.monotonic() if arrival is None else arrival, q))
+            self._moves.append((arrival, q))
             self._rt_armed = True
         self._send_reply(packet, addr)
         if packet.command == mxt.MXT_CMD_END:
