@@ -55,37 +55,25 @@ the cores a shared machine happens to have free.
 
 from __future__ import annotations
 
-import os
+# isort: off
+from bench._threads import one_thread  # first: it pins the thread counts before NumPy loads
+# isort: on
 
-for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "BLIS_NUM_THREADS", "NUMBA_NUM_THREADS"):
-    os.environ.setdefault(_var, "1")
+import argparse
+import contextlib
+import io
+import statistics
+import sys
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Any
 
-import argparse  # noqa: E402  (the thread pinning above must run before NumPy loads)
-import contextlib  # noqa: E402
-import io  # noqa: E402
-import statistics  # noqa: E402
-import sys  # noqa: E402
-import time  # noqa: E402
-from collections.abc import Iterator, Sequence  # noqa: E402
-from dataclasses import dataclass  # noqa: E402
-from typing import Any  # noqa: E402
-
-import numpy as np  # noqa: E402
+import numpy as np
 
 QUICK_SHAPES = ("Angle", "GShape", "Sshape", "Worm")
 OFFSET_SHARE = 0.05
 DISC_SHARE = 0.05
-
-
-@contextlib.contextmanager
-def _one_thread() -> Iterator[None]:
-    try:
-        from threadpoolctl import threadpool_limits
-    except ImportError:
-        yield
-        return
-    with threadpool_limits(limits=1):
-        yield
 
 
 # --- measures --------------------------------------------------------------------------------------------------------
@@ -263,7 +251,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         names = [s.strip() for s in args.shapes.split(",") if s.strip()]
     elif args.quick:
         names = QUICK_SHAPES
-    with _one_thread():
+    with one_thread():
         shapes = lasa_shapes(names)
         print(
             f"fluid bench: {len(shapes)} LASA shape(s), first demonstration each; grid {args.grid}; "

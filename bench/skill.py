@@ -62,30 +62,29 @@ the cores a shared machine happens to have free.
 
 from __future__ import annotations
 
-import os
+# isort: off
+from bench._threads import one_thread  # first: it pins the thread counts before NumPy loads
+# isort: on
 
-for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "BLIS_NUM_THREADS", "NUMBA_NUM_THREADS"):
-    os.environ.setdefault(_var, "1")
+import argparse
+import statistics
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass
 
-import argparse  # noqa: E402  (the thread pinning above must run before NumPy loads)
-import contextlib  # noqa: E402
-import statistics  # noqa: E402
-import time  # noqa: E402
-from collections.abc import Iterator, Sequence  # noqa: E402
-from dataclasses import dataclass  # noqa: E402
-
-from services.skill_learning.core.builtin_tasks import knot_tying_task  # noqa: E402
-from services.skill_learning.core.demonstration import (  # noqa: E402
+from services.skill_learning.core.builtin_tasks import knot_tying_task
+from services.skill_learning.core.demonstration import (
     SAMPLE_PERIOD,
     Demonstration,
     Variant,
     knot_tying_demonstration,
 )
-from services.skill_learning.core.events import TrackData  # noqa: E402
-from services.skill_learning.core.knowledge import DemonstrationFeatures, knowledge_base  # noqa: E402
-from services.skill_learning.core.pipeline import run_pipeline  # noqa: E402
-from services.skill_learning.core.tasks import Task  # noqa: E402
-from shared.errors import DemonstrationRejected  # noqa: E402
+from services.skill_learning.core.events import TrackData
+from services.skill_learning.core.features import features_to_json
+from services.skill_learning.core.knowledge import DemonstrationFeatures, knowledge_base
+from services.skill_learning.core.pipeline import run_pipeline
+from services.skill_learning.core.tasks import Task
+from shared.errors import DemonstrationRejected
 
 TOLERANCE = 0.05  # s, the issue's tolerance for primitive boundaries
 TARGET_DURATION = 60.0  # s
@@ -94,17 +93,6 @@ EXPECTED_REASON = {
     Variant.WRONG_ORDER: "only_earlier_event",
     Variant.NOT_PLANAR: "not_planar",
 }
-
-
-@contextlib.contextmanager
-def _one_thread() -> Iterator[None]:
-    try:
-        from threadpoolctl import threadpool_limits
-    except ImportError:
-        yield
-        return
-    with threadpool_limits(limits=1):
-        yield
 
 
 def tracks_of(d: Demonstration) -> list[TrackData]:
@@ -203,8 +191,8 @@ def knowledge(task: Task, demos: int) -> tuple[float, list[str]]:
     synchronization networks trained leave-one-out) and per synchronized tasklet the mapping chosen."""
     sources = []
     for seed in range(demos):
-        body = run_pipeline(task, tracks_of(knot_tying_demonstration(seed))).to_json()
-        sources.append(DemonstrationFeatures(seed + 1, seed + 1, body["features"]))
+        features = features_to_json(run_pipeline(task, tracks_of(knot_tying_demonstration(seed))).features)
+        sources.append(DemonstrationFeatures(seed + 1, seed + 1, features))
     t0 = time.perf_counter()
     kb = knowledge_base(task, sources)
     ms = (time.perf_counter() - t0) * 1e3
@@ -232,7 +220,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     if args.demos < 1 or args.rejection_seeds < 1 or args.runs < 1 or args.kb_demos < 1:
         parser.error("--demos, --rejection-seeds, --runs and --kb-demos must be at least 1")
     task = knot_tying_task()
-    with _one_thread():
+    with one_thread():
         seg = segmentation(task, range(args.demos))
         right, total, wrong = rejection(task, range(args.rejection_seeds))
         d, h = minute_demonstration(args.seed)

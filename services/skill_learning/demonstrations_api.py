@@ -23,6 +23,7 @@ the rejected row.
 from __future__ import annotations
 
 import asyncio
+import functools
 from typing import Annotated, Any
 
 from fastapi import APIRouter, Depends, Request
@@ -34,6 +35,7 @@ from services.http import finite_json
 from services.skill_learning import demo_store, repository, task_repository
 from services.skill_learning import demonstrations_repository as demos
 from services.skill_learning.api import SessionDep
+from services.skill_learning.core.features import features_to_json
 from services.skill_learning.core.knowledge import knowledge_base
 from services.skill_learning.core.pipeline import PipelineResult, crop_tracks, event_to_json, run_pipeline
 from services.skill_learning.core.tasks import Task
@@ -60,8 +62,10 @@ def get_service_cell(request: Request) -> str:
 CellDep = Annotated[str, Depends(get_service_cell)]
 
 
+@functools.cache
 def _cell(dataset_cell: str, service_cell: str) -> CellConfig:
-    # the data set's own cell when it is a built-in one (its arms map to the tracks); never a stored path
+    # the data set's own cell when it is a built-in one (its arms map to the tracks); never a stored path.
+    # Read once per pair, as the other services read theirs once at start-up: not a file read per request.
     return load_cell(dataset_cell if dataset_cell in builtin_cells() else service_cell)
 
 
@@ -117,7 +121,7 @@ async def _store_accepted(
         detail=detail,
     )
     track_index = {tr.manipulator: k for k, tr in enumerate(task.tracks)}
-    feats = result.to_json()["features"]
+    feats = features_to_json(result.features)
     items = []
     for p in result.primitives:
         off = result.offsets.get(p.track, 0)

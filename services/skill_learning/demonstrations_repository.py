@@ -113,17 +113,21 @@ async def accepted_features(session: AsyncSession, *, task_id: int) -> list[Demo
         .where(KnowledgeBaseEntry.task_id == task_id, Demonstration.status == ACCEPTED)
         .order_by(Demonstration.id, KnowledgeBaseEntry.id)
     )
-    grouped: dict[int, tuple[Demonstration, dict[str, Any], dict[str, str], dict[str, int]]] = {}
+    grouped: dict[int, tuple[Demonstration, dict[str, Any], dict[str, str]]] = {}
     for entry, prim, demo in await session.execute(stmt):
-        _, feats, streams, offsets = grouped.setdefault(demo.id, (demo, {}, {}, {}))
+        _, feats, streams = grouped.setdefault(demo.id, (demo, {}, {}))
         f = dict(entry.features)
         feats[entry.tasklet] = f
-        track = str(f.get("track", ""))
-        streams[track] = prim.stream
-        offsets[track] = int(f.get("sample_start", f.get("start", 0))) - int(f.get("start", 0))
+        streams[str(f.get("track", ""))] = prim.stream
     return [
-        DemonstrationFeatures(demonstration_id=d.id, dataset_id=d.dataset_id, features=f, streams=s, offsets=o)
-        for d, f, s, o in grouped.values()
+        DemonstrationFeatures(
+            demonstration_id=d.id,
+            dataset_id=d.dataset_id,
+            features=f,
+            streams=s,
+            offsets={str(k): int(v) for k, v in d.detail.get("offsets", {}).items()},  # stored with the row
+        )
+        for d, f, s in grouped.values()
     ]
 
 

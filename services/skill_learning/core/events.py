@@ -285,6 +285,14 @@ def _gripper_changes(tr: _Track, s: EventSettings) -> list[Event]:
     return out
 
 
+def _nearest(t: FloatArray, x: float) -> int:
+    """Index of the sample time in ``t`` (sorted) nearest to ``x``; the earlier one on a tie."""
+    i = int(np.clip(np.searchsorted(t, x), 0, t.shape[0] - 1))
+    if i > 0 and abs(t[i - 1] - x) < abs(t[i] - x):
+        i -= 1
+    return i
+
+
 def _moving_average(x: FloatArray, w: int) -> FloatArray:
     """Centred moving average of ``w`` samples along axis 0, the ends padded with the edge values."""
     if w <= 1:
@@ -322,9 +330,7 @@ def _turning_points(tr: _Track, s: EventSettings) -> list[Event]:
         kept.append(e)
     out = []
     for _k, kind, angle, tk in kept:
-        i = int(np.clip(np.searchsorted(tr.t, tk), 0, tr.t.shape[0] - 1))
-        if i > 0 and abs(tr.t[i - 1] - tk) < abs(tr.t[i] - tk):
-            i -= 1
+        i = _nearest(tr.t, tk)
         out.append(Event(EventType.TURNING_POINT, float(tr.t[i]), i, tr.name, {"extremum": kind.value, "angle": angle}))
     return out
 
@@ -448,9 +454,7 @@ def detect_events(
                 continue
             if rule.extremum is not None and e.detail.get("extremum") != rule.extremum.value:
                 continue
-            i = int(np.clip(np.searchsorted(target.t, e.t), 0, target.t.shape[0] - 1))
-            if i > 0 and abs(target.t[i - 1] - e.t) < abs(target.t[i] - e.t):
-                i -= 1
+            i = _nearest(target.t, e.t)
             detail = {"source_track": e.track, "source_kind": e.kind.value, "source_index": e.index, "ref": rule.ref}
             synced.append(Event(EventType.SYNCED, e.t, i, rule.track, detail))
     out = events + synced

@@ -88,8 +88,8 @@ import numpy as np
 import numpy.typing as npt
 
 from services.skill_learning.core.decomposition import Decomposition, Primitive
-from services.skill_learning.core.events import TrackData
-from services.skill_learning.core.smoothing import resample_by_arc_length, smooth_track
+from services.skill_learning.core.events import TrackData, _moving_average
+from services.skill_learning.core.smoothing import _interp, resample_by_arc_length, smooth_track
 from services.skill_learning.core.tasks import Task, TaskletType
 from shared.errors import DemonstrationRejected, InvalidInput
 
@@ -450,16 +450,6 @@ class _Samples:
     force: FloatArray | None
 
 
-def _moving_average(x: FloatArray, w: int) -> FloatArray:
-    if w <= 1:
-        return x
-    kernel = np.ones(w) / w
-    pad = w // 2
-    xp = np.pad(x, ((pad, w - 1 - pad), (0, 0)), mode="edge")
-    out: FloatArray = np.column_stack([np.convolve(xp[:, j], kernel, mode="valid") for j in range(x.shape[1])])
-    return out
-
-
 def _reject(p: Primitive, reason: str, message: str, **details: Any) -> DemonstrationRejected:
     return DemonstrationRejected(
         f"Demonstration rejected at tasklet {p.tasklet!r} ({p.type.value}) on track {p.track!r}: {message}",
@@ -520,11 +510,6 @@ def _force(p: Primitive, sm: _Samples, s: FeatureSettings, k: int) -> ForceFeatu
     )
 
 
-def _at(sm: _Samples, t_new: FloatArray) -> FloatArray:
-    out: FloatArray = np.column_stack([np.interp(t_new, sm.t, sm.smooth[:, j]) for j in range(3)])
-    return out
-
-
 def _synchronized(
     p: Primitive, partner: Primitive, sm: _Samples, sm_partner: _Samples, s: FeatureSettings
 ) -> SynchronizedFeatures:
@@ -537,7 +522,7 @@ def _synchronized(
             f"({p.t_start:.3f}-{p.t_end:.3f} s against {partner.t_start:.3f}-{partner.t_end:.3f} s)",
         )
     t_new = np.linspace(t0, t1, s.sync_points)
-    q, target = _at(sm_partner, t_new), _at(sm, t_new)
+    q, target = _interp(t_new, sm_partner.t, sm_partner.smooth), _interp(t_new, sm.t, sm.smooth)
     sim = similarity_transform(q, target)
     aff = affine_transform(q, target, s.affine_rcond)
     better = aff.rms < s.affine_min_improvement * sim.rms and sim.rms > s.affine_noise_floor

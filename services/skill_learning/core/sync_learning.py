@@ -47,7 +47,7 @@ from typing import Any, Literal
 import numpy as np
 import numpy.typing as npt
 
-from services.skill_learning.core.features import Affine, affine_transform
+from services.skill_learning.core.features import Affine, _mat, _vec, affine_transform
 from shared.errors import InvalidInput
 
 FloatArray = npt.NDArray[np.float64]
@@ -74,14 +74,6 @@ class NetworkSettings:
             value = getattr(self, name)
             if not (math.isfinite(value) and value >= 0):
                 raise InvalidInput(f"Expected {name} >= 0, got {value}", field=name)
-
-
-def _mat(x: FloatArray) -> list[list[float]]:
-    return [[float(v) for v in row] for row in np.asarray(x, dtype=np.float64)]
-
-
-def _vec(x: FloatArray) -> list[float]:
-    return [float(v) for v in np.asarray(x, dtype=np.float64).ravel()]
 
 
 def _phase(m: int) -> FloatArray:
@@ -208,10 +200,6 @@ def _points(x: npt.ArrayLike, name: str) -> FloatArray:
     return p
 
 
-def _rms(a: FloatArray, b: FloatArray) -> float:
-    return float(np.sqrt(np.mean(np.sum((a - b) ** 2, axis=1))))
-
-
 def train_network(
     pairs: Sequence[tuple[FloatArray, FloatArray]], settings: NetworkSettings | None = None, *, seed: int = 0
 ) -> SyncNetwork:
@@ -292,7 +280,9 @@ def fit_sync_mapping(
     """Affine map or network for one synchronized tasklet, from its demonstrations (see the module docstring).
 
     pairs       : per demonstration, (partner points (M, 3), this track's points (M, 3)) in m, resampled at
-                  equal time steps over the common span (:func:`sync_pairs`); M may differ between them
+                  equal time steps over the common span (a
+                  :class:`~services.skill_learning.core.features.SynchronizedFeatures`' ``partner_path`` and
+                  ``track_path``); M may differ between them
     min_demos   : fewer demonstrations than this: the affine map, no training (at least 2: one to hold out)
     holdout     : ``"leave_one_out"`` or ``"last"``
     margin      : the network's held-out error must be below ``margin`` times the affine map's
@@ -310,71 +300,42 @@ def fit_sync_mapping(
     s = settings or NetworkSettings()
     data = _validated(pairs)
     n = len(data)
-    x_all = np.concatenate([p for p, _ in data])
-    y_all = np.concatenate([q for _, q in data])
-    affine = affine_transform(x_all, y_all, s.affine_rcond)
-
-    def choice(
-        kind: Literal["affine", "network"], net: SyncNetwork | None, ea: float | None, en: float | None, reason: str
-    ) -> SyncMappingChoice:
-        return SyncMappingChoice(kind, affine, net, ea, en, n, holdout, margin, reason)
-
     if n < min_demos:
-        return choice("affine", None, None, None, f"{n} demonstration(s), fewer than the {min_demos} to train on")
+        x_all = np.concatenate([p for p, _ in data])
+        y_all = np.concatenate([q for _, q in data])
+        return SyncMappingChoice(
+            "affine",
+            affine_transform(x_all, y_all, s.affine_rcond),
+            None,
+            None,
+            None,
+            n,
+            holdout,
+            margin,
+            f"{n} demonstration(s), fewer than the {min_demos} to train on",
+        )
     folds = range(n) if holdout == "leave_one_out" else [n - 1]
     sq_aff = sq_net = 0.0
     count = 0
     for k in folds:
         train = [d for i, d in enumerate(data) if i != k]
         p, q = data[k]
-        xt = np.concatenate([a for a, _ in train])
-        yt = np.concatenate([b for _, b in train])
-        aff_k = affine_transform(xt, yt, s.affine_rcond)
         net_k = train_network(train, s, seed=seed)
+        aff_k = net_k.affine  # the affine map of the same training demonstrations
         sq_aff += float(np.sum((aff_k.apply(p) - q) ** 2))
         sq_net += float(np.sum((net_k.apply(p) - q) ** 2))
         count += p.shape[0]
     e_aff, e_net = math.sqrt(sq_aff / count), math.sqrt(sq_net / count)
-    network = train_network(data, s, seed=seed)
+    network = train_network(data, s, seed=seed)  # its affine map is the one fitted on all demonstrations
+
+    def choice(kind: Literal["affine", "network"], reason: str) -> SyncMappingChoice:
+        return SyncMappingChoice(kind, network.affine, network, e_aff, e_net, n, holdout, margin, reason)
+
     if not (math.isfinite(e_net) and e_net < margin * e_aff):
-        return choice(
-            "affine", network, e_aff, e_net, f"the network's held-out error is not below {margin} times the affine's"
-        )
+        return choice("affine", f"the network's held-out error is not below {margin} times the affine's")
     if e_aff <= noise_floor:
-        return choice("affine", network, e_aff, e_net, f"the affine held-out error is at the noise floor {noise_floor}")
-    return choice(
-        "network", network, e_aff, e_net, f"the network's held-out error is below {margin} times the affine's"
-    )
-
-
-def sync_pairs(
-    t: npt.ArrayLike,
-    smoothed: npt.ArrayLike,
-    partner_t: npt.ArrayLike,
-    partner_smoothed: npt.ArrayLike,
-    t_common: tuple[float, float],
-    points: int,
-) -> tuple[FloatArray, FloatArray]:
-    """(partner points, this track's points), each (points, 3), at equal time steps over ``t_common``, as
-    :func:`~services.skill_learning.core.features.extract_features` resamples them for the mapping; e.g. from a
-    :class:`~services.skill_learning.core.pipeline.PipelineResult`'s ``smoothed`` tracks and a
-    :class:`~services.skill_learning.core.features.SynchronizedFeatures`' ``t_common`` and ``points``."""
-    t0, t1 = float(t_common[0]), float(t_common[1])
-    if not (math.isfinite(t0) and math.isfinite(t1) and t1 > t0):
-        raise InvalidInput(f"Expected t_common with t1 > t0, got {t_common}", field="t_common")
-    if points < 2:
-        raise InvalidInput(f"Expected points >= 2, got {points}", field="points")
-    t_new = np.linspace(t0, t1, points)
-
-    def at(tt: npt.ArrayLike, xyz: npt.ArrayLike, name: str) -> FloatArray:
-        ta = np.asarray(tt, dtype=np.float64)
-        xa = np.asarray(xyz, dtype=np.float64)
-        if ta.ndim != 1 or xa.shape != (ta.shape[0], 3) or ta.shape[0] < 2:
-            raise InvalidInput(f"Expected {name} (N, 3) with its times (N,), N >= 2", field=name)
-        out: FloatArray = np.column_stack([np.interp(t_new, ta, xa[:, j]) for j in range(3)])
-        return out
-
-    return at(partner_t, partner_smoothed, "partner_smoothed"), at(t, smoothed, "smoothed")
+        return choice("affine", f"the affine held-out error is at the noise floor {noise_floor}")
+    return choice("network", f"the network's held-out error is below {margin} times the affine's")
 
 
 __all__ = [
@@ -383,6 +344,5 @@ __all__ = [
     "SyncMappingChoice",
     "SyncNetwork",
     "fit_sync_mapping",
-    "sync_pairs",
     "train_network",
 ]

@@ -19,7 +19,6 @@ from services.skill_learning.core.sync_learning import (
     NetworkSettings,
     SyncNetwork,
     fit_sync_mapping,
-    sync_pairs,
     train_network,
 )
 from shared.errors import InvalidInput
@@ -184,16 +183,9 @@ def result(seed: int) -> PipelineResult:
 
 
 def knot_pairs(seed: int) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+    """Per synchronized tasklet, the resampled (partner, follower) points its features were fitted on."""
     r = result(seed)
-    times = {tr.name: np.asarray(tr.t) for tr in r.tracks}
-    out = {}
-    for tid, f in r.features.items():
-        if isinstance(f, SynchronizedFeatures):
-            partner = r.decomposition[f.partner].track
-            out[tid] = sync_pairs(
-                times[f.track], r.smoothed[f.track], times[partner], r.smoothed[partner], f.t_common, f.points
-            )
-    return out
+    return {tid: (f.partner_path, f.track_path) for tid, f in r.features.items() if isinstance(f, SynchronizedFeatures)}
 
 
 def test_knot_demonstrations_give_a_finite_choice() -> None:
