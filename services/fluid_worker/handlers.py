@@ -597,30 +597,6 @@ class FluidWorker:
         await self.pool.close()
 
 
-async def subscribe(
-    bus: Bus,
-    *,
-    processes: int = 1,
-    backlog: int = 0,
-    blas_threads: int = 1,
-    progress_interval: float = 0.1,
-    job: Job = run_job,
-    subject: str = topics.FLUID_GENERALIZE,
-) -> FluidWorker:
-    """Start a :class:`FluidWorker` on ``bus`` (the pool is up and the slots are open when this returns)."""
-    worker = FluidWorker(
-        bus,
-        processes=processes,
-        backlog=backlog,
-        blas_threads=blas_threads,
-        progress_interval=progress_interval,
-        job=job,
-        subject=subject,
-    )
-    await worker.start()
-    return worker
-
-
 __all__ = [
     "FluidWorker",
     "Job",
@@ -629,5 +605,4 @@ __all__ = [
     "init_process",
     "run_job",
     "solve",
-    "subscribe",
 ]

@@ -26,7 +26,7 @@ log = logging.getLogger(__name__)
 @contextlib.asynccontextmanager
 async def running_worker(bus: Bus, settings: FluidWorkerSettings) -> AsyncIterator[handlers.FluidWorker]:
     """A started worker on ``bus`` with its heartbeats, stopped (``settings.fluid_worker_stop_grace``) on exit."""
-    worker = await handlers.subscribe(
+    worker = handlers.FluidWorker(
         bus,
         processes=settings.fluid_worker_processes,
         backlog=settings.fluid_worker_backlog,
@@ -34,6 +34,7 @@ async def running_worker(bus: Bus, settings: FluidWorkerSettings) -> AsyncIterat
         progress_interval=settings.fluid_worker_progress_interval,
         subject=settings.fluid_worker_subject,
     )
+    await worker.start()  # the pool is up and the slots are open
     beats: asyncio.Task[None] | None = None
     try:
         # The worker counts as started only once the server routes requests to it (see shared.bus.barrier).

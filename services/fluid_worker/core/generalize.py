@@ -148,6 +148,7 @@ the nearest fluid cell, with a warning in :attr:`GeneralizedPath.warnings`.
 
 from __future__ import annotations
 
+import bisect
 import math
 import re
 from collections.abc import Callable, Sequence
@@ -589,6 +590,10 @@ class _Domain:
     nx: int
     ny: int
     obstacle: BoolArray  # (nx, ny)
+    fluid: BoolArray = field(init=False)  # ~obstacle, read at every step (the group's sink, the particle)
+
+    def __post_init__(self) -> None:
+        self.fluid = ~self.obstacle
 
 
 def _domain(
@@ -763,7 +768,7 @@ def generalize(
     trace_p = [pos.copy()]
     U_old = np.empty_like(solver.U)
     V_old = np.empty_like(solver.V)
-    fluid_cells = ~dom.obstacle
+    fluid_cells = dom.fluid
     preset_fn = _numba.preset if fast else _preset_np
     rk4_fn = _numba.rk4 if fast else _rk4_np
     last_report = -1.0
@@ -862,7 +867,7 @@ def generalize(
             break
         if solver.t >= stall_from:
             # stalled with the outflow fully on: it moved less than 1/50 cell over the last 10 % of the duration
-            back = int(np.searchsorted(trace_t, solver.t - stall_window))
+            back = bisect.bisect_left(trace_t, solver.t - stall_window)  # a sorted list: no array per step
             if trace_t[back] >= stall_from - stall_window and float(np.hypot(*(pos - trace_p[back]))) < 0.02 * dx:
                 break
     if progress is not None:
@@ -909,7 +914,7 @@ def _sink_weights(end_p: FloatArray, dom: _Domain, k: int) -> FloatArray:
     iy = np.arange(dom.ny)
     ox = np.clip(np.minimum(ix + 1, hi[0]) - np.maximum(ix, lo[0]), 0.0, None)
     oy = np.clip(np.minimum(iy + 1, hi[1]) - np.maximum(iy, lo[1]), 0.0, None)
-    w = ox[:, None] * oy[None, :] * ~dom.obstacle
+    w = ox[:, None] * oy[None, :] * dom.fluid
     if w.sum() <= 0.0:
         c = np.clip(np.floor((end_p - dom.origin) / dom.cell).astype(np.int64), 0, [dom.nx - 1, dom.ny - 1])
         w = np.zeros((dom.nx, dom.ny))
