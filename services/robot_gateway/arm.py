@@ -263,7 +263,6 @@ class ArmRuntime:
         self._profile_t = 0.0
         self._move_target: FloatArray | None = None
         self._inst_move: JointMove | None = None  # the instrument's part of the running move
-        self._inst_target: FloatArray | None = None
         self._homing = False  # the running move is the homing move
         self._resume_target: FloatArray | None = None  # target of a move suspended by pause
         self._resume_instrument: FloatArray | None = None
@@ -519,7 +518,7 @@ class ArmRuntime:
 
     def _finish_source(self) -> None:
         was = self.source
-        instrument = self._inst_target if was is Source.MOVE and self._inst_move is not None else None
+        instrument = self._inst_move.q1 if was is Source.MOVE and self._inst_move is not None else None
         self._set_source(Source.HOLD)
         self._profile = None
         if instrument is not None and self.channel is not None:
@@ -605,14 +604,8 @@ class ArmRuntime:
         log.warning("%s: setpoint rejected (%s): %s", self.name, rejection.code, rejection.reason)
         if publish:
             self.link.emit_rejection(
-                CommandRejection(
-                    arm=self.name,
-                    stamp=self.rejection_stamp,
-                    source="tick",
-                    code=rejection.code,
-                    reason=rejection.reason,
-                    field=rejection.field,
-                    joint=rejection.joint,
+                CommandRejection.model_validate(
+                    {"arm": self.name, "stamp": self.rejection_stamp, "source": "tick", **rejection.to_dict()}
                 )
             )
 
@@ -712,7 +705,7 @@ class ArmRuntime:
             target = None
             if self.source is Source.MOVE and isinstance(self._profile, JointMove):
                 target, self._resume_homing = self._move_target, self._homing
-                self._resume_instrument = self._inst_target if self._inst_move is not None else None
+                self._resume_instrument = None if self._inst_move is None else self._inst_move.q1.copy()
             busy = self.sm.is_busy
             self._controlled_stop()
             if target is not None and busy:
@@ -909,7 +902,6 @@ class ArmRuntime:
         self._move_target = target
         # from where the instrument is now (a jaw command may have moved it during the checks)
         self._inst_move = self._instrument_move(instrument, move.duration)
-        self._inst_target = None if instrument is None else instrument.copy()
         self._homing = homing
         self._stream_q = None
         self.sm.set_busy(True)

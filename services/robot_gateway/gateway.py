@@ -119,9 +119,8 @@ def _stream_rejection(arm: str, exc: AramisError | ValidationError) -> CommandRe
             field=field,
         )
     if isinstance(exc, SetpointRejected):
-        r = exc.rejection
-        return CommandRejection(
-            arm=arm, stamp=time.time(), source="stream", code=r.code, reason=r.reason, field=r.field, joint=r.joint
+        return CommandRejection.model_validate(
+            {"arm": arm, "stamp": time.time(), "source": "stream", **exc.rejection.to_dict()}
         )
     return CommandRejection(
         arm=arm, stamp=time.time(), source="stream", code=exc.code, reason=exc.message, field=exc.field
@@ -420,9 +419,9 @@ class Gateway:
                 await self.apply_stream_command(arm, msg.data)
             except (AramisError, ValidationError) as exc:
                 rt.stream_rejections += 1
-                self.emit_rejection(_stream_rejection(arm, exc))
-                text = exc.message if isinstance(exc, AramisError) else f"invalid message: {exc.errors()[0]['msg']}"
-                rt.last_stream_rejection = text
+                rejection = _stream_rejection(arm, exc)
+                self.emit_rejection(rejection)
+                text = rt.last_stream_rejection = rejection.reason
                 if rt.stream_rejections % 100 == 1:
                     log.warning("%s: streamed command refused (%d so far): %s", arm, rt.stream_rejections, text)
             except Exception:  # a bug in one message must not end the subscription

@@ -126,14 +126,11 @@ class InstrumentChannel:
         self.measured: FloatArray = j0.copy()
         self.wheel_step = inst.max_wheel_velocity * self.period
         self.status = Status.NO_REPLY
-        self.writes = 0
-        self.write_errors = 0
         # Forces: the newest basis-frame force and a ring of gauge readings for the tare.
         self.tare: FloatArray = np.zeros(2)
         self.force_newest: FloatArray | None = None
         self.force_stamp = 0.0
         self.saturated = False
-        self.force_readings = 0
         self._gauge = np.zeros((GAUGE_RING, 2))
         self._gauge_t = np.zeros(GAUGE_RING)
         self._gauge_n = 0
@@ -213,12 +210,7 @@ class InstrumentChannel:
         self.joints_set = instrument_joints_from_wheels(self.wheels_set)
         if self.drive is None:
             return Status.OK
-        status = self.drive.write(now, self.period, self.wheels_set)
-        if status is Status.OK:
-            self.writes += 1
-        else:
-            self.write_errors += 1
-        return status
+        return self.drive.write(now, self.period, self.wheels_set)
 
     @property
     def drive_active(self) -> bool:
@@ -264,7 +256,6 @@ class InstrumentChannel:
         self.force_newest = f_0[-1].copy()
         self.force_stamp = float(reading.stamps[-1])
         self.saturated = bool(reading.saturated)
-        self.force_readings += k
         return reading.stamps.copy(), f_0
 
     def _remember(self, f_G: FloatArray, stamps: FloatArray) -> None:

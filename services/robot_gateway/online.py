@@ -64,10 +64,8 @@ class OnlineStart(BaseModel):
     notes: str = Field(default="")
 
 
-class OnlineStop(BaseModel):
-    model_config = ConfigDict(extra="forbid")
-
-    wait: float = Field(default=10.0, ge=0.0, le=120.0, description="s the recorder may take to store every sample")
+class OnlineStop(RecordingStop):
+    """The body of ``POST /api/online/stop``: the recorder's own stop request, passed on as it is."""
 
 
 class OnlinePublic(BaseModel):
@@ -172,11 +170,10 @@ class OnlineControl:
             raise StateConflict(f"the recorder refused the data set: {reply.error}", field="dataset")
         return reply
 
-    async def _stop_recording(self, req: RecordingStop | OnlineStop) -> RecordingStatus:
+    async def _stop_recording(self, req: RecordingStop) -> RecordingStatus:
         bus = self.gateway.bus
         assert bus is not None  # a recording was started through it
-        body = RecordingStop(wait=req.wait)
-        reply = await bus.request_model(topics.RECORDING_STOP, body, RecordingStatus, req.wait + START_TIMEOUT)
+        reply = await bus.request_model(topics.RECORDING_STOP, req, RecordingStatus, req.wait + START_TIMEOUT)
         if not reply.ok:
             log.warning("the recorder refused the stop: %s", reply.error)
         return reply
