@@ -153,6 +153,12 @@ class Source(StrEnum):
     STOP = "stop"
 
 
+def arm_poses(arm: str, T_0_V: FloatArray, T_0_F: FloatArray) -> tuple[Pose, Pose]:
+    """The tip and flange poses of ``arm`` in the basis frame, as the bus and the REST state name them."""
+    tip = Pose.from_matrix(T_0_V, frame="0", child=f"{arm}/tip")
+    return tip, Pose.from_matrix(T_0_F, frame="0", child=f"{arm}/flange")
+
+
 class SetpointRejected(InvalidInput):
     """A command whose setpoint failed a check (422); the body carries the :class:`Rejection`."""
 
@@ -328,10 +334,8 @@ class ArmRuntime:
     def _measured_cp(self) -> dict[str, Any] | None:
         if self.T_0_V is None or self.T_0_F is None:
             return None
-        return {
-            "tip": Pose.from_matrix(self.T_0_V, frame="0", child=f"{self.name}/tip").model_dump(),
-            "flange": Pose.from_matrix(self.T_0_F, frame="0", child=f"{self.name}/flange").model_dump(),
-        }
+        tip, flange = arm_poses(self.name, self.T_0_V, self.T_0_F)
+        return {"tip": tip.model_dump(), "flange": flange.model_dump()}
 
     def _measured_cf(self) -> dict[str, Any] | None:
         ch = self.channel
@@ -499,7 +503,7 @@ class ArmRuntime:
             # The filter continues from what was written, whatever happened since its last step.
             self._tracker.q = self.q_set
             self._tracker.v = self.v_set
-            q, _ = self._tracker.step(self._stream_q)
+            q, _ = self._tracker.advance(self._stream_q)  # checked by servo_jp (guard.check_stream)
             return q, False
         if src in (Source.MOVE, Source.STOP):
             profile = self._profile
@@ -576,6 +580,12 @@ class ArmRuntime:
             self._controlled_stop()
         if fault is not None and self.source is Source.HOLD:
             self._fault(fault)
+
+    def _require_motion_allowed(self) -> None:
+        """Raise the refusal of :meth:`_motion_refusal`, if there is one."""
+        refusal = self._motion_refusal()
+        if refusal is not None:
+            raise refusal_error(refusal)
 
     def _motion_refusal(self) -> Rejection | None:
         """Why a motion command may not start now (None if it may).
@@ -780,9 +790,7 @@ class ArmRuntime:
 
         instrument : (4,) roll, wrist, yaw, jaw the instrument heads for with it (servo_cp), rad
         """
-        refusal = self._motion_refusal()
-        if refusal is not None:
-            raise refusal_error(refusal)
+        self._require_motion_allowed()
         rejection = self.guard.check_stream(q, self.q_set, self.stream_timeout)
         if rejection is None and self.link.collision_enabled:
             rejection = self.link.collides(self.name, np.asarray(q, dtype=np.float64))
@@ -806,27 +814,21 @@ class ArmRuntime:
     async def servo_cp(self, T_0_V: FloatArray, *, jaw: float | None = None) -> None:
         """servo_jp towards the joints that put the virtual instrument at ``T_0_V`` (4, 4), frame 0."""
         ch = self._instrument("servo_cp")
-        refusal = self._motion_refusal()
-        if refusal is not None:
-            raise refusal_error(refusal)
+        self._require_motion_allowed()
         sol = ch.solve(T_0_V, self.q_set, jaw)
         await self.servo_jp(sol.q, instrument=sol.instrument_joints)
 
     async def move_cp(self, T_0_V: FloatArray, *, jaw: float | None = None) -> None:
         """move_jp to the joints that put the virtual instrument at ``T_0_V`` (4, 4), frame 0."""
         ch = self._instrument("move_cp")
-        refusal = self._motion_refusal()
-        if refusal is not None:
-            raise refusal_error(refusal)
+        self._require_motion_allowed()
         sol = ch.solve(T_0_V, self.q_set, jaw)
         await self.move_jp(sol.q, instrument=sol.instrument_joints)
 
     async def jaw(self, *, angle: float | None = None, open: bool | None = None) -> None:
         """Set the jaw target: ``angle`` (rad) or ``open`` (to the upper / lower jaw limit)."""
         ch = self._instrument("a jaw command")
-        refusal = self._motion_refusal()
-        if refusal is not None:
-            raise refusal_error(refusal)
+        self._require_motion_allowed()
         target = ch.jaw_target(angle, open)
         ch.target = ch.target.copy()
         ch.target[3] = target
@@ -837,9 +839,7 @@ class ArmRuntime:
         instrument : (4,) roll, wrist, yaw, jaw the instrument moves to in the same time (move_cp), rad
         """
         async with self._command_lock:
-            refusal = self._motion_refusal()
-            if refusal is not None:
-                raise refusal_error(refusal)
+            self._require_motion_allowed()
             rejection = self.guard.check_static(q)
             if rejection is not None:
                 self._reject(rejection)
@@ -848,9 +848,7 @@ class ArmRuntime:
             target = np.array(q, dtype=np.float64)
             inst = None if instrument is None else np.array(instrument, dtype=np.float64)
             move = await self._plan_move(target, inst)
-            refusal = self._motion_refusal()
-            if refusal is not None:
-                raise refusal_error(refusal)
+            self._require_motion_allowed()
             self._start_move(move, target, homing=False, instrument=inst)
 
     async def _refuse_if_moving(self) -> None:

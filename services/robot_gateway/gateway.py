@@ -67,7 +67,7 @@ import contextlib
 import logging
 import time
 from collections import deque
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from typing import Any, cast
 
 import nats.errors
@@ -80,7 +80,7 @@ from services.robot_gateway.adapters.kuka import KukaRsiAdapter
 from services.robot_gateway.adapters.melfa import MelfaAdapter
 from services.robot_gateway.adapters.simulation import SimulationOnlyRobot
 from services.robot_gateway.adapters.switches import CanSwitchAdapter
-from services.robot_gateway.arm import ArmRuntime, SetpointRejected
+from services.robot_gateway.arm import ArmRuntime, SetpointRejected, arm_poses
 from services.robot_gateway.commands import StreamHold, StreamServoCp, StreamServoJp, stream_command_adapter
 from services.robot_gateway.core.checks import Rejection
 from services.robot_gateway.instrument import InstrumentChannel
@@ -93,7 +93,6 @@ from shared.collision.checker import CellChecker
 from shared.collision.models import CellCollisionModel
 from shared.errors import AramisError, HardwareError, InvalidInput, NotFound, StateConflict
 from shared.kinematics.transforms import FloatArray
-from shared.schemas.geometry import Pose
 from shared.schemas.samples import ArmJointSample, ArmPoseSample, ForceSample, SwitchSample
 from shared.schemas.state import ArmState, CommandRejection
 
@@ -103,6 +102,29 @@ log = logging.getLogger("aramis.gateway")
 OUTBOX_SIZE = 20_000
 #: Time the path check of a move runs before it yields to the control ticks, s.
 CHECK_SLICE = 0.001
+
+
+def _pose_sample(arm: str, stamp: float, T_0_V: FloatArray, T_0_F: FloatArray) -> ArmPoseSample:
+    tip, flange = arm_poses(arm, T_0_V, T_0_F)
+    return ArmPoseSample(arm=arm, stamp=stamp, tip=tip, flange=flange)
+
+
+def _force_sample(arm: str, stamps: FloatArray, forces: FloatArray) -> ForceSample:
+    return ForceSample(arm=arm, stamps=stamps.tolist(), force=forces.tolist())
+
+
+def _joint_sample(
+    arm: str, stamp: float, setpoint: FloatArray, measured: FloatArray, instrument: FloatArray | None
+) -> ArmJointSample:
+    sample = ArmJointSample(arm=arm, stamp=stamp, setpoint=setpoint.tolist(), measured=measured.tolist())
+    if instrument is not None:
+        sample.instrument = instrument[:3].tolist()
+        sample.jaw = float(instrument[3])
+    return sample
+
+
+def _ready(model: BaseModel) -> BaseModel:
+    return model
 
 
 def _stream_rejection(arm: str, exc: AramisError | ValidationError) -> CommandRejection:
@@ -188,7 +210,9 @@ class Gateway:
         self.last_tare: str | None = None
         self._state_subjects = {name: topics.arm_state(name) for name in self.arms}
         self._rejection_subjects = {name: topics.arm_rejection(name) for name in self.arms}
-        self._outbox: deque[tuple[str, Any]] = deque(maxlen=OUTBOX_SIZE)
+        # (subject, the function that makes the message, its arguments): messages are built by the
+        # publisher, off the control ticks
+        self._outbox: deque[tuple[str, Callable[..., BaseModel], tuple[Any, ...]]] = deque(maxlen=OUTBOX_SIZE)
         self._wake = asyncio.Event()
         self._tasks: list[asyncio.Task[None]] = []
         self.published = 0
@@ -302,34 +326,34 @@ class Gateway:
         self, arm: str, stamp: float, setpoint: FloatArray, measured: FloatArray, instrument: FloatArray | None = None
     ) -> None:
         if self.bus is not None:
-            self._outbox.append((arm, (stamp, setpoint, measured, instrument)))
+            self._outbox.append((self._js_subjects[arm], _joint_sample, (arm, stamp, setpoint, measured, instrument)))
             self._wake.set()
 
     def emit_pose(self, arm: str, stamp: float, T_0_V: FloatArray, T_0_F: FloatArray) -> None:
         if self.bus is not None:
-            self._outbox.append((self._cp_subjects[arm], (arm, stamp, T_0_V, T_0_F)))
+            self._outbox.append((self._cp_subjects[arm], _pose_sample, (arm, stamp, T_0_V, T_0_F)))
             self._wake.set()
 
     def emit_forces(self, arm: str, stamps: FloatArray, forces: FloatArray) -> None:
         if self.bus is not None:
-            self._outbox.append((self._cf_subjects[arm], (arm, stamps, forces)))
+            self._outbox.append((self._cf_subjects[arm], _force_sample, (arm, stamps, forces)))
             self._wake.set()
 
     def emit_state(self, state: ArmState) -> None:
         self.states[state.arm] = state
         if self.bus is not None:
-            self._outbox.append((self._state_subjects[state.arm], state))
+            self._outbox.append((self._state_subjects[state.arm], _ready, (state,)))
             self._wake.set()
 
     def emit_rejection(self, rejection: CommandRejection) -> None:
         if self.bus is not None:
-            self._outbox.append((self._rejection_subjects[rejection.arm], rejection))
+            self._outbox.append((self._rejection_subjects[rejection.arm], _ready, (rejection,)))
             self._wake.set()
 
     def _emit_switch(self, name: str, pressed: bool) -> None:
         if self.bus is not None:
             sample = SwitchSample(switch=name, stamp=time.time(), pressed=pressed)
-            self._outbox.append((topics.switch_state(name), sample))
+            self._outbox.append((topics.switch_state(name), _ready, (sample,)))
             self._wake.set()
 
     # -- tasks ------------------------------------------------------------------------------
@@ -378,36 +402,12 @@ class Gateway:
             await self._wake.wait()
             self._wake.clear()
             while self._outbox:
-                key, item = self._outbox.popleft()
-                subject, model = self._message(key, item)
+                subject, build, args = self._outbox.popleft()
                 try:
-                    await nc.publish(subject, model.model_dump_json().encode())
+                    await nc.publish(subject, build(*args).model_dump_json().encode())
                     self.published += 1
                 except nats.errors.Error:
                     self.dropped += 1
-
-    def _message(self, key: str, item: Any) -> tuple[str, BaseModel]:
-        """The subject and message of an outbox entry (see :meth:`emit_joints`, :meth:`emit_pose` ...)."""
-        if isinstance(item, BaseModel):
-            return key, item
-        if len(item) == 4 and isinstance(item[0], str):
-            arm, stamp, T_0_V, T_0_F = item
-            pose = ArmPoseSample(
-                arm=arm,
-                stamp=stamp,
-                tip=Pose.from_matrix(T_0_V, frame="0", child=f"{arm}/tip"),
-                flange=Pose.from_matrix(T_0_F, frame="0", child=f"{arm}/flange"),
-            )
-            return key, pose
-        if len(item) == 3:
-            arm, stamps, forces = item
-            return key, ForceSample(arm=arm, stamps=stamps.tolist(), force=forces.tolist())
-        stamp, setpoint, measured, instrument = item
-        sample = ArmJointSample(arm=key, stamp=stamp, setpoint=setpoint.tolist(), measured=measured.tolist())
-        if instrument is not None:
-            sample.instrument = instrument[:3].tolist()
-            sample.jaw = float(instrument[3])
-        return self._js_subjects[key], sample
 
     # -- streamed commands and tare ---------------------------------------------------------
 

@@ -277,7 +277,13 @@ class TrackingFilter:
 
     def step(self, target: ArrayLike) -> tuple[FloatArray, FloatArray]:
         """One cycle towards ``target`` (shape (n,), finite): the new ``(q, v)``, new arrays."""
-        goal = _vector(target, "target", self.q.shape[0])
+        q_new, v_new = self.advance(_vector(target, "target", self.q.shape[0]))
+        return q_new.copy(), v_new.copy()
+
+    def advance(self, goal: FloatArray) -> tuple[FloatArray, FloatArray]:
+        """:meth:`step` for a caller that checked ``goal`` already (the gateway's stream, every cycle): no
+        validation, and the returned arrays are the filter's new state itself, which the next step replaces
+        rather than changes."""
         dt, adt = self.dt, self._adt
         e = goal - self.q
         dist = np.abs(e)
@@ -295,4 +301,4 @@ class TrackingFilter:
         v_new = (q_new - self.q) / dt
         self.q = q_new
         self.v = v_new
-        return q_new.copy(), v_new.copy()
+        return q_new, v_new
