@@ -79,7 +79,6 @@ from services.skill_learning.core.demonstration import (
     Variant,
     knot_tying_demonstration,
 )
-from services.skill_learning.core.events import TrackData
 from services.skill_learning.core.features import features_to_json
 from services.skill_learning.core.knowledge import DemonstrationFeatures, knowledge_base
 from services.skill_learning.core.pipeline import run_pipeline
@@ -93,10 +92,6 @@ EXPECTED_REASON = {
     Variant.WRONG_ORDER: "only_earlier_event",
     Variant.NOT_PLANAR: "not_planar",
 }
-
-
-def tracks_of(d: Demonstration) -> list[TrackData]:
-    return [TrackData(k, s.t, s.xyz, s.gripper, s.force) for k, s in d.tracks.items()]
 
 
 @dataclass
@@ -121,7 +116,7 @@ def segmentation(task: Task, seeds: Sequence[int]) -> Segmentation:
         truth = {x.id: x for x in d.truth.tasklets}
         total += 2 * len(truth)
         try:
-            found = {p.tasklet: p for p in run_pipeline(task, tracks_of(d)).primitives}
+            found = {p.tasklet: p for p in run_pipeline(task, d.track_data()).primitives}
         except DemonstrationRejected as exc:
             rejected.append(f"seed {seed}: {exc.message}")
             continue
@@ -147,7 +142,7 @@ def rejection(task: Task, seeds: Sequence[int]) -> tuple[int, int, list[str]]:
             total += 1
             where = f"{variant.value} seed {seed}"
             try:
-                run_pipeline(task, tracks_of(d))
+                run_pipeline(task, d.track_data())
             except DemonstrationRejected as exc:
                 got = exc.details.get("reason")
                 if exc.field == d.truth.defect_tasklet and got == reason:
@@ -176,7 +171,7 @@ def minute_demonstration(seed: int) -> tuple[Demonstration, float]:
 
 
 def pipeline_time(task: Task, d: Demonstration, runs: int) -> float:
-    tracks = tracks_of(d)
+    tracks = d.track_data()
     run_pipeline(task, tracks)  # warm-up: imports, caches
     times = []
     for _ in range(runs):
@@ -191,7 +186,7 @@ def knowledge(task: Task, demos: int) -> tuple[float, list[str]]:
     synchronization networks trained leave-one-out) and per synchronized tasklet the mapping chosen."""
     sources = []
     for seed in range(demos):
-        features = features_to_json(run_pipeline(task, tracks_of(knot_tying_demonstration(seed))).features)
+        features = features_to_json(run_pipeline(task, knot_tying_demonstration(seed).track_data()).features)
         sources.append(DemonstrationFeatures(seed + 1, seed + 1, features))
     t0 = time.perf_counter()
     kb = knowledge_base(task, sources)

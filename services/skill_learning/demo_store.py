@@ -48,6 +48,7 @@ from shared.cell import CellConfig, load_cell
 from shared.errors import InvalidInput
 from shared.store.blocks import FloatArray
 from shared.store.models import Dataset
+from shared.store.streams import stream_key
 
 PROGRAM = "generated: knot tying"
 _TIP = ("tip_x", "tip_y", "tip_z", "tip_qw", "tip_qx", "tip_qy", "tip_qz")
@@ -98,17 +99,17 @@ def demonstration_npz(demo: Demonstration, *, name: str, cell: CellConfig | None
         q = _quaternion_x_along(shaft)
         unit = shaft / np.linalg.norm(shaft, axis=1, keepdims=True)
         flange = s.xyz - a.behind_tip * unit
-        key = f"arm.{a.arm}.measured_cp"
+        key = stream_key("arm", a.arm, "measured_cp")
         arrays[f"{key}/t"] = s.t
         arrays[f"{key}/values"] = np.column_stack([s.xyz, q, flange, q])
         streams[key] = {"columns": [*_TIP, *_FLANGE]}
         g = s.gripper.astype(np.float64)
         at = np.concatenate([[0], np.nonzero(np.diff(g) != 0)[0] + 1])
-        key = f"arm.{a.arm}.gripper"
+        key = stream_key("arm", a.arm, "gripper")
         arrays[f"{key}/t"] = s.t[at]
         arrays[f"{key}/values"] = g[at][:, None]
         streams[key] = {"columns": ["closed"]}
-        key = f"arm.{a.arm}.measured_cf"
+        key = stream_key("arm", a.arm, "measured_cf")
         arrays[f"{key}/t"] = s.t
         arrays[f"{key}/values"] = s.force
         streams[key] = {"columns": ["fx", "fy", "fz"]}
@@ -169,22 +170,21 @@ async def read_demonstration(
     ds = await repository.get_dataset(session, dataset_id=dataset_id)
     keys = {s.key for s in await repository.dataset_streams(session, dataset_id=dataset_id)}
     by_arm = {a.name: a.port for a in cell.arms if a.port is not None}
-    names = tracks or [port for arm, port in by_arm.items() if f"arm.{arm}.measured_cp" in keys]
+    names = tracks or [port for arm, port in by_arm.items() if stream_key("arm", arm, "measured_cp") in keys]
     arms = arms_of_tracks(cell, names)
     out: list[TrackData] = []
     for track in names:
         arm = arms[track].arm
-        cp = await repository.read_samples(session, dataset_id=dataset_id, stream=f"arm.{arm}.measured_cp", limit=2**62)
+        cp_key, grip_key, cf_key = (stream_key("arm", arm, what) for what in ("measured_cp", "gripper", "measured_cf"))
+        cp = await repository.read_samples(session, dataset_id=dataset_id, stream=cp_key, limit=2**62)
         if cp.t.size == 0:
             raise InvalidInput(f"Data set {dataset_id} has no poses of {arm}", field="dataset_id")
         grip = force = None
-        if f"arm.{arm}.gripper" in keys:
-            g = await repository.read_samples(session, dataset_id=dataset_id, stream=f"arm.{arm}.gripper", limit=2**62)
+        if grip_key in keys:
+            g = await repository.read_samples(session, dataset_id=dataset_id, stream=grip_key, limit=2**62)
             grip = _held(cp.t, g.t, g.values[:, 0]) > 0.5
-        if f"arm.{arm}.measured_cf" in keys:
-            f = await repository.read_samples(
-                session, dataset_id=dataset_id, stream=f"arm.{arm}.measured_cf", limit=2**62
-            )
+        if cf_key in keys:
+            f = await repository.read_samples(session, dataset_id=dataset_id, stream=cf_key, limit=2**62)
             force = _held(cp.t, f.t, f.values)
         out.append(TrackData(track, cp.t, cp.values[:, :3], grip, force))
     return out, truth_of(ds)

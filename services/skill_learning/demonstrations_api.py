@@ -43,6 +43,7 @@ from shared.cell import CellConfig, builtin_cells, load_cell
 from shared.config import DEFAULT_CELL
 from shared.errors import DemonstrationRejected
 from shared.store.models import Demonstration, Primitive
+from shared.store.streams import stream_key
 
 router = APIRouter(tags=["demonstrations"])
 
@@ -161,7 +162,7 @@ async def submit_demonstration(
     names = [tr.manipulator for tr in task.tracks]
     tracks, _truth = await demo_store.read_demonstration(session, dataset_id=ds.id, cell=cell, tracks=names)
     arms = demo_store.arms_of_tracks(cell, names)
-    streams = {name: f"arm.{arms[name].arm}.measured_cp" for name in names}
+    streams = {name: stream_key("arm", arms[name].arm, "measured_cp") for name in names}
     cut, offsets = crop_tracks(tracks, body.t_start, body.t_end)
     try:
         result = await asyncio.to_thread(run_pipeline, task, cut, offsets=offsets)

@@ -314,6 +314,11 @@ def stream_of_subject(subject: str) -> tuple[str, StreamKind] | None:
     return ".".join(tokens[2:]), kind
 
 
+def stream_key(entity: str, name: str, what: str) -> str:
+    """The stream key the recorder files ``entity`` ``name``'s ``what`` under, e.g. ``arm.arm1.measured_cp``."""
+    return f"{entity}.{name}.{what}"
+
+
 def validate_stream_key(key: str, *, field_name: str = "stream") -> StreamKind:
     """The kind of a stream key such as ``arm.arm1.measured_js``; :class:`InvalidInput` naming the field if none."""
     tokens = key.split(".")

@@ -99,7 +99,7 @@ from __future__ import annotations
 
 import json
 import math
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from enum import StrEnum
 from typing import Any
@@ -108,6 +108,7 @@ import numpy as np
 import numpy.typing as npt
 
 from services.skill_learning.core.builtin_tasks import ASSISTANT_STRAIN_N
+from services.skill_learning.core.events import TrackData
 from services.skill_learning.core.tasks import EventType, Extremum
 from shared.errors import InvalidInput
 
@@ -252,6 +253,11 @@ class Demonstration:
     @property
     def duration(self) -> float:
         return float(next(iter(self.tracks.values())).t[-1])
+
+    def track_data(self, force_thresholds: Mapping[str, float] | None = None) -> list[TrackData]:
+        """The tracks as the pipeline takes them; ``force_thresholds`` (N) per manipulator, where given."""
+        thr = force_thresholds or {}
+        return [TrackData(k, s.t, s.xyz, s.gripper, s.force, thr.get(k)) for k, s in self.tracks.items()]
 
 
 # --- building blocks -------------------------------------------------------------------------------------------------

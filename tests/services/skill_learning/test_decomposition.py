@@ -156,7 +156,7 @@ def demo_and_events(seed: int, variant: Variant = Variant.VALID) -> tuple[Demons
     task = knot_tying_task()
     thr = force_thresholds_from_task(task)
     demo = knot_tying_demonstration(seed, variant=variant)
-    tracks = [TrackData(k, s.t, s.xyz, s.gripper, s.force, thr.get(k)) for k, s in demo.tracks.items()]
+    tracks = demo.track_data(thr)
     return demo, tracks, detect_events(tracks, sync=sync_rules_from_task(task))
 
 

@@ -207,10 +207,7 @@ def test_bad_input_names_the_field() -> None:
 
 
 def detect(demo: Demonstration, settings: EventSettings | None = None) -> list[Event]:
-    tracks = [
-        TrackData(k, s.t, s.xyz, s.gripper, s.force, ASSISTANT_STRAIN_N if k == "assistant" else None)
-        for k, s in demo.tracks.items()
-    ]
+    tracks = demo.track_data({"assistant": ASSISTANT_STRAIN_N})
     return detect_events(tracks, settings, sync=sync_rules_from_task(knot_tying_task()))
 
 

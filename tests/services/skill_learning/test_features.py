@@ -176,7 +176,7 @@ def test_a_mirror_image_gets_a_proper_rotation_and_the_affine_map_fits_it() -> N
 def run(demo: Demonstration, decomposition: Decomposition | None = None) -> tuple[Decomposition, list[TrackData]]:
     task = knot_tying_task()
     thr = force_thresholds_from_task(task)
-    tracks = [TrackData(k, s.t, s.xyz, s.gripper, s.force, thr.get(k)) for k, s in demo.tracks.items()]
+    tracks = demo.track_data(thr)
     if decomposition is None:
         decomposition = decompose(task, tracks, detect_events(tracks, sync=sync_rules_from_task(task)))
     return decomposition, tracks

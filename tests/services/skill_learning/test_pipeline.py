@@ -11,7 +11,6 @@ import pytest
 
 from services.skill_learning.core.builtin_tasks import knot_tying_task
 from services.skill_learning.core.demonstration import Demonstration, Variant, knot_tying_demonstration
-from services.skill_learning.core.events import TrackData
 from services.skill_learning.core.features import PlanarFeatures
 from services.skill_learning.core.knowledge import KB_FORMAT, DemonstrationFeatures, knowledge_base
 from services.skill_learning.core.pipeline import PipelineResult, crop_tracks, run_pipeline
@@ -26,13 +25,9 @@ def demo(seed: int, variant: Variant = Variant.VALID) -> Demonstration:
     return knot_tying_demonstration(seed, variant=variant)
 
 
-def tracks_of(d: Demonstration) -> list[TrackData]:
-    return [TrackData(k, s.t, s.xyz, s.gripper, s.force) for k, s in d.tracks.items()]
-
-
 @cache
 def result(seed: int) -> PipelineResult:
-    return run_pipeline(knot_tying_task(), tracks_of(demo(seed)))
+    return run_pipeline(knot_tying_task(), demo(seed).track_data())
 
 
 @pytest.mark.parametrize("seed", [0, 1])
@@ -69,7 +64,7 @@ def test_valid_demonstrations_give_every_primitive_within_50_ms(seed: int) -> No
 def test_invalid_variants_are_rejected_at_their_tasklet(variant: Variant, reason: str) -> None:
     d = demo(1, variant)
     with pytest.raises(DemonstrationRejected) as err:
-        run_pipeline(knot_tying_task(), tracks_of(d))
+        run_pipeline(knot_tying_task(), d.track_data())
     assert d.truth.defect_tasklet is not None
     assert err.value.field == d.truth.defect_tasklet
     assert err.value.details["reason"] == reason
@@ -79,7 +74,7 @@ def test_invalid_variants_are_rejected_at_their_tasklet(variant: Variant, reason
 def test_a_time_range_keeps_the_boundaries_and_points_into_the_full_track() -> None:
     d = demo(0)
     truth = {t.id: t for t in d.truth.tasklets}
-    full = tracks_of(d)
+    full = d.track_data()
     cut, offsets = crop_tracks(full, 0.1, float(d.tracks["right"].t[-1]) - 0.05)
     assert all(off > 0 for off in offsets.values())
     r = run_pipeline(knot_tying_task(), cut, offsets=offsets)
@@ -92,7 +87,7 @@ def test_a_time_range_keeps_the_boundaries_and_points_into_the_full_track() -> N
 
 
 def test_bad_input_names_the_field() -> None:
-    full = tracks_of(demo(0))
+    full = demo(0).track_data()
     with pytest.raises(InvalidInput) as err:
         crop_tracks(full, 5.0, 4.0)
     assert err.value.field == "t_end"

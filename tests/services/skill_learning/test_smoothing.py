@@ -145,7 +145,7 @@ def demo_and_events(seed: int) -> tuple[Demonstration, list[TrackData], list[Eve
     task = knot_tying_task()
     thr = force_thresholds_from_task(task)
     demo = knot_tying_demonstration(seed)
-    tracks = [TrackData(k, s.t, s.xyz, s.gripper, s.force, thr.get(k)) for k, s in demo.tracks.items()]
+    tracks = demo.track_data(thr)
     return demo, tracks, detect_events(tracks, sync=sync_rules_from_task(task))
 
 

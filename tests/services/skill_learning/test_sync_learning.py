@@ -12,7 +12,6 @@ import pytest
 
 from services.skill_learning.core.builtin_tasks import knot_tying_task
 from services.skill_learning.core.demonstration import SYNC_GAIN, knot_tying_demonstration
-from services.skill_learning.core.events import TrackData
 from services.skill_learning.core.features import SynchronizedFeatures
 from services.skill_learning.core.pipeline import PipelineResult, run_pipeline
 from services.skill_learning.core.sync_learning import (
@@ -179,7 +178,7 @@ def test_bad_input_names_the_field() -> None:
 @cache
 def result(seed: int) -> PipelineResult:
     d = knot_tying_demonstration(seed)
-    return run_pipeline(knot_tying_task(), [TrackData(k, s.t, s.xyz, s.gripper, s.force) for k, s in d.tracks.items()])
+    return run_pipeline(knot_tying_task(), d.track_data())
 
 
 def knot_pairs(seed: int) -> dict[str, tuple[np.ndarray, np.ndarray]]:
