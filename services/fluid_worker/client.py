@@ -106,10 +106,16 @@ async def request_generalize(
     worker: str | None = None
     backoff = _BACKOFF_FIRST
     sends = 0
-    try:
+    sent_at = 0.0
+
+    async def send() -> None:
+        nonlocal sends, sent_at
         await nc.publish(subject, payload, reply=inbox)
         sends += 1
         sent_at = loop.time()
+
+    try:
+        await send()
         while True:
             now = loop.time()
             remaining = deadline - now
@@ -120,17 +126,13 @@ async def request_generalize(
                 msg = await sub.next_msg(timeout=max(wait, 1e-3))
             except nats.errors.TimeoutError:
                 if worker is None and loop.time() < deadline:
-                    await nc.publish(subject, payload, reply=inbox)
-                    sends += 1
-                    sent_at = loop.time()
+                    await send()
                 continue
             if msg.headers and msg.headers.get("Status") == _NO_RESPONDERS:
                 if worker is None:
                     await asyncio.sleep(min(backoff, max(deadline - loop.time(), 0.0)))
                     backoff = min(2 * backoff, _BACKOFF_MAX)
-                    await nc.publish(subject, payload, reply=inbox)
-                    sends += 1
-                    sent_at = loop.time()
+                    await send()
                 continue
             try:
                 reply = FLUID_REPLY.validate_json(msg.data)

@@ -37,17 +37,11 @@ from numpy.typing import NDArray
 
 from shared.collision.models import BROAD_PAD
 from shared.collision.obb import OVERLAP_RTOL, OVERLAP_TOL
+from shared.jit import AVAILABLE, njit  # AVAILABLE: whether the ``fast`` backend runs the compiled kernel
 
 FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.intp]
 
-try:
-    import numba
-except ImportError:  # the NumPy path is the reference; numba only makes it faster
-    numba = None  # type: ignore[assignment]
-
-#: Whether numba could be imported (the ``fast`` backend then runs the compiled kernel).
-AVAILABLE = numba is not None
 #: Room for this many hits on the first try; a block with more runs once more with room for all.
 _FIRST_CAP = 4096
 
@@ -217,23 +211,11 @@ def _hits_py(
 
 
 # the compiled functions are untyped to mypy; the typed wrappers below are the interface
-_sat: Any
-_apart: Any
-_load: Any
-_boxes_jit: Any
-_hits_jit: Any
-if numba is not None:
-    _sat = numba.njit(cache=True)(_sat_py)
-    _apart = numba.njit(cache=True)(_apart_py)
-    _load = numba.njit(cache=True)(_load_py)
-    _boxes_jit = numba.njit(cache=True)(_boxes_py)
-    _hits_jit = numba.njit(cache=True)(_hits_py)
-else:
-    _sat = _sat_py
-    _apart = _apart_py
-    _load = _load_py
-    _boxes_jit = _boxes_py
-    _hits_jit = _hits_py
+_sat: Any = njit(_sat_py)
+_apart: Any = njit(_apart_py)
+_load: Any = njit(_load_py)
+_boxes_jit: Any = njit(_boxes_py)
+_hits_jit: Any = njit(_hits_py)
 
 
 def part_boxes(

@@ -36,13 +36,9 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from shared.collision import _numba
-
-try:
-    import numba
-except ImportError:  # the checker then runs the NumPy reference (module docstring)
-    numba = None  # type: ignore[assignment]
 from shared.collision.models import BROAD_PAD, CellCollisionModel
 from shared.errors import InvalidInput
+from shared.jit import AVAILABLE, njit
 
 FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.intp]
@@ -194,14 +190,8 @@ def _cell_hits_py(
     return count
 
 
-_frames: Any
-_cell_hits: Any
-if numba is not None:
-    _frames = numba.njit(cache=True)(_frames_into)
-    _cell_hits = numba.njit(cache=True)(_cell_hits_py)
-else:
-    _frames = _frames_into
-    _cell_hits = _cell_hits_py
+_frames: Any = njit(_frames_into)
+_cell_hits: Any = njit(_cell_hits_py)
 
 
 class CellChecker:
@@ -259,7 +249,7 @@ class CellChecker:
         self._q = np.zeros((A, 6))
         self._roll = np.zeros(A)
         self._wrist = np.zeros(A)
-        self.compiled = numba is not None
+        self.compiled = AVAILABLE
         # compile now (or load numba's cache), not in the first control tick
         self.check(self._q, np.zeros((A, 2)), None)
 

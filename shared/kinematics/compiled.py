@@ -31,13 +31,9 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from shared.errors import InvalidInput
+from shared.jit import AVAILABLE, njit
 from shared.kinematics.calibration import eccentricity_correction
 from shared.kinematics.chain import ArmKinematics
-
-try:
-    import numba
-except ImportError:  # the Python path below gives the same poses
-    numba = None  # type: ignore[assignment]
 
 FloatArray = NDArray[np.float64]
 
@@ -127,12 +123,8 @@ def _poses_py(
     T_0_V[3, 3] = 1.0
 
 
-_poses: Any
-if numba is not None:
-    _mat3 = numba.njit(cache=True)(_mat3)
-    _poses = numba.njit(cache=True)(_poses_py)
-else:
-    _poses = _poses_py
+_mat3 = njit(_mat3)  # the compiled _poses calls the compiled one
+_poses: Any = njit(_poses_py)
 
 
 class ArmPoses:
@@ -157,7 +149,7 @@ class ArmPoses:
             float(arm.instrument.wrist_length),
         )
         self._q = np.zeros(6)
-        self.compiled = numba is not None
+        self.compiled = AVAILABLE
         self.poses(np.zeros(6), 0.0, 0.0, 0.0)  # compile now, not in the first control tick
 
     def poses(self, q: ArrayLike, roll: float, wrist: float, yaw: float) -> tuple[FloatArray, FloatArray]:

@@ -19,13 +19,8 @@ from typing import Any
 
 import numpy as np
 
-try:
-    import numba
-except ImportError:  # the NumPy path is the reference; numba only makes it faster
-    numba = None  # type: ignore[assignment]
-
-#: Whether numba could be imported (the "fast" backend then runs the compiled kernels).
-AVAILABLE = numba is not None
+from shared.jit import AVAILABLE as AVAILABLE  # whether the "fast" backend runs the compiled kernels
+from shared.jit import njit
 
 _N, _S, _W, _E = 1, 2, 4, 8
 
@@ -409,42 +404,16 @@ def _preset_py(
                 V[i, j] = (1.0 - c) * V[i, j] + c * (sv[i, j] / wv[i, j])
 
 
-set_bc: Any
-comp_fg: Any
-comp_rhs: Any
-source_momentum: Any
-sor: Any
-adap_uv: Any
-max_abs: Any
-_interp_u: Any
-_interp_v: Any
-interp_u: Any
-interp_v: Any
-rk4: Any
-preset: Any
-if numba is not None:
-    set_bc = numba.njit(cache=True)(_set_bc_py)
-    comp_fg = numba.njit(cache=True)(_comp_fg_py)
-    comp_rhs = numba.njit(cache=True)(_comp_rhs_py)
-    source_momentum = numba.njit(cache=True)(_source_momentum_py)
-    sor = numba.njit(cache=True)(_sor_py)
-    adap_uv = numba.njit(cache=True)(_adap_uv_py)
-    max_abs = numba.njit(cache=True)(_max_abs_py)
-    _interp_u = numba.njit(cache=True)(_interp_u_py)
-    _interp_v = numba.njit(cache=True)(_interp_v_py)
-    rk4 = numba.njit(cache=True)(_rk4_py)
-    preset = numba.njit(cache=True)(_preset_py)
-else:  # pragma: no cover - exercised only without numba
-    set_bc = _set_bc_py
-    comp_fg = _comp_fg_py
-    comp_rhs = _comp_rhs_py
-    source_momentum = _source_momentum_py
-    sor = _sor_py
-    adap_uv = _adap_uv_py
-    max_abs = _max_abs_py
-    _interp_u = _interp_u_py
-    _interp_v = _interp_v_py
-    rk4 = _rk4_py
-    preset = _preset_py
+set_bc: Any = njit(_set_bc_py)
+comp_fg: Any = njit(_comp_fg_py)
+comp_rhs: Any = njit(_comp_rhs_py)
+source_momentum: Any = njit(_source_momentum_py)
+sor: Any = njit(_sor_py)
+adap_uv: Any = njit(_adap_uv_py)
+max_abs: Any = njit(_max_abs_py)
+_interp_u: Any = njit(_interp_u_py)
+_interp_v: Any = njit(_interp_v_py)
+rk4: Any = njit(_rk4_py)
+preset: Any = njit(_preset_py)
 interp_u = _interp_u
 interp_v = _interp_v

@@ -326,8 +326,6 @@ def rasterize(shape: Circle | Polygon, origin: FloatArray, cell: float, nx: int,
 
 # --------------------------------------------------------------------------- settings and result
 
-_DEFAULT_GRID = 50
-
 
 @dataclass(frozen=True)
 class FluidSettings:
@@ -662,7 +660,7 @@ def generalize(
     *,
     obstacles: Sequence[Circle | Polygon] = (),
     mask: ObstacleMask | None = None,
-    grid: int = 50,
+    grid: int = FluidSettings.grid,
     rate: float | None = None,
     settings: FluidSettings | None = None,
     progress: Callable[[float], None] | None = None,
@@ -684,7 +682,7 @@ def generalize(
     s = settings if settings is not None else FluidSettings()
     if isinstance(grid, bool) or not isinstance(grid, (int, np.integer)) or grid < 50:
         raise InvalidInput(f"grid must be an integer >= 50, got {grid!r}", field="grid")
-    if grid != _DEFAULT_GRID and grid != s.grid:
+    if grid != FluidSettings.grid and grid != s.grid:
         s = replace(s, grid=int(grid))
     duration = float(ta[-1] - ta[0])
     if rate is None:

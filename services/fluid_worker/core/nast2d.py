@@ -506,7 +506,7 @@ def _residual_np(P: FloatArray, RHS: FloatArray, coef: FloatArray) -> FloatArray
     return r
 
 
-def _max_abs_np(U: FloatArray, V: FloatArray, grid: Grid) -> tuple[float, float]:
+def _max_abs_np(U: FloatArray, V: FloatArray) -> tuple[float, float]:
     return float(np.max(np.abs(U[:-1, 1:-1]))), float(np.max(np.abs(V[1:-1, :-1])))
 
 
@@ -647,7 +647,7 @@ class NaSt2D:
         if self.fast:
             umax, vmax = _numba.max_abs(self.U, self.V)
         else:
-            umax, vmax = _max_abs_np(self.U, self.V, g)
+            umax, vmax = _max_abs_np(self.U, self.V)
         dt = st.re / 2.0 / (1.0 / (g.delx * g.delx) + 1.0 / (g.dely * g.dely))
         if umax > 1e-300:
             dt = min(dt, g.delx / umax)
