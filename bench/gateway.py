@@ -173,7 +173,7 @@ async def _run(seconds: float, collision: bool) -> None:
                 p50 = np.percentile(lat, 50) * 1e6 if lat.size else float("nan")
                 print(
                     f"  {rt.name}: calls {len(c)} rejected {rej} controller cycles {d.cycles} missed {d.missed} "
-                    f"(simulator late {d.late_ticks} ticks, {d.missed_when_late} of the misses there) "
+                    f"{d.simulator_lateness()} "
                     f"latency p50 {p50:.0f} us ticks {tick.size} late>period {int(np.sum(tick > PERIOD))}"
                 )
             if steal0 is not None and steal1 is not None:

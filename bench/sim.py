@@ -125,6 +125,10 @@ class Counts(NamedTuple):
     def __sub__(self, other: tuple[int, ...]) -> Counts:
         return Counts(*(a - b for a, b in zip(self, other, strict=True)))
 
+    def simulator_lateness(self) -> str:
+        """How many ticks the simulator itself ran late, and how many misses fell there (per-arm lines)."""
+        return f"(simulator late {self.late_ticks} ticks, {self.missed_when_late} of the misses there)"
+
 
 def _controller_counts(url: str) -> dict[str, Counts]:
     """Per arm, its simulated controller's counters now."""
@@ -162,8 +166,7 @@ async def _run(seconds: float, cycle: float) -> None:
                 latencies.append(lat)
                 d = after[a.name] - before[a.name]
                 print(
-                    f"  {a.name}: cycles {d.cycles} missed {d.missed} "
-                    f"(simulator late {d.late_ticks} ticks, {d.missed_when_late} of the misses there) "
+                    f"  {a.name}: cycles {d.cycles} missed {d.missed} {d.simulator_lateness()} "
                     f"sent {a.sent} replies {a.replies} "
                     f"reply p50 {np.percentile(lat, 50) * 1e6:.0f} us max {lat.max() * 1e6:.0f} us late ticks {lt}"
                 )
