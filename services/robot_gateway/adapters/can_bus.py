@@ -17,11 +17,26 @@ simulator and an adapter in one process); error frames go to every node. On
 a process of seven nodes decode each frame seven times.
 
 Reading: the bus's file descriptor is watched with ``loop.add_reader`` and every
-wake-up drains the bus with ``recv(timeout=0)`` until it is empty. An interface
-without a file descriptor is read by a thread that passes frames to the loop
-with ``call_soon_threadsafe``. On ``udp_multicast`` the receive buffer of the
-socket is raised to 4 MiB: the default holds only about 256 frames, less than a
-burst of the force amplifier while the loop is busy elsewhere.
+wake-up takes up to ``DRAIN_BATCH`` (64) frames from the bus with
+``recv(timeout=0)``; a fuller socket stays readable, so the loop comes back to
+it after the callbacks that are due, the control ticks among them, instead of
+running one callback for a whole backlog (a stalled loop found ~300 force frames
+waiting, ~10 ms of decoding in one go). An interface without a file descriptor
+is read by a thread that passes frames to the loop with
+``call_soon_threadsafe``. On ``udp_multicast`` the receive buffer of the socket
+is raised to 4 MiB: the default holds only about 256 frames, less than a burst
+of the force amplifier while the loop is busy elsewhere.
+
+``udp_multicast`` datagrams are read and written by :class:`_UdpMulticastWire`
+on the bus's own socket, in python-can's format (a msgpack map of the message's
+fields), instead of through ``Bus.recv`` and ``Bus.send``: python-can's path
+costs ~11 us per received frame (a ``select`` before each ``recvmsg``, a checked
+``Message``) and ~22 us per sent one, the wire ~4 us and ~18 us (most of it the
+kernel's multicast delivery), timed on the development machine, where the
+amplifiers' ~3,700 frames/s pass through the gateway and the simulated cell.
+Other python-can tools on the group (``can.viewer``, ``can.logger``) read and
+write the same datagrams. A bus with python-can's ``fd`` option stays on
+python-can's path (a :class:`Frame` is a classic frame).
 
 Frames a node sends reach the other nodes of its process, as on a real bus, by
 one of two paths, so that each arrives once:
@@ -47,12 +62,15 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import logging
+import os
 import socket
 import threading
 import time
 from collections.abc import Awaitable, Callable
+from typing import Any
 
 import can
+import msgpack
 
 from services.robot_gateway.adapters.base import Lifecycle
 from shared.cell import CanBusConfig
@@ -64,11 +82,89 @@ log = logging.getLogger("aramis.gateway.can")
 Handler = Callable[[Frame, float], None]
 
 RECEIVE_BUFFER = 4 << 20
+DRAIN_BATCH = 64  # frames per reader callback (see the module docstring)
+MAX_DATAGRAM = 4096  # python-can's udp_multicast receive size; a classic frame packs to ~150 bytes
 
 # Interfaces on which a bus receives the frames it sends, without marking them.
 _LOOPS_BACK = frozenset({"udp_multicast"})
 
 _BusKey = tuple[asyncio.AbstractEventLoop, tuple[tuple[str, object], ...]]
+
+
+class BadDatagram(ValueError):
+    """A ``udp_multicast`` datagram that is not a classic CAN frame in python-can's format."""
+
+
+def pack_datagram(frame: Frame, timestamp: float) -> bytes:
+    """``frame`` as python-can's ``udp_multicast`` packs a ``can.Message`` (same keys, same msgpack types)."""
+    packed: bytes = msgpack.packb(
+        {
+            "timestamp": timestamp,
+            "arbitration_id": frame.can_id,
+            "is_extended_id": False,
+            "is_remote_frame": False,
+            "is_error_frame": frame.error,
+            "channel": None,
+            "dlc": len(frame.data),
+            "data": frame.data,
+            "is_fd": False,
+            "bitrate_switch": False,
+            "error_state_indicator": False,
+        },
+        use_bin_type=True,
+    )
+    return packed
+
+
+def unpack_datagram(data: bytes) -> Frame | None:
+    """The frame in a python-can ``udp_multicast`` datagram; None for a CAN FD frame (python-can drops those too
+    on a classic bus). :class:`BadDatagram` for anything else than a classic frame with an id and at most 8 bytes,
+    the checks python-can's ``Message(check=True)`` makes on what a :class:`Frame` carries.
+    """
+    try:
+        m: Any = msgpack.unpackb(data, raw=False)
+    except Exception as exc:  # msgpack raises several unrelated types for bad input
+        raise BadDatagram(f"not msgpack: {exc}") from None
+    if not isinstance(m, dict):
+        raise BadDatagram(f"not a map but {type(m).__name__}")
+    if m.get("is_fd"):
+        return None
+    can_id, payload = m.get("arbitration_id"), m.get("data", b"")
+    if isinstance(payload, list):  # a sender that packed the data as a list of ints
+        try:
+            payload = bytes(payload)
+        except (TypeError, ValueError):
+            raise BadDatagram("data is not bytes") from None
+    if type(can_id) is not int or not 0 <= can_id <= (0x1FFFFFFF if m.get("is_extended_id", True) else 0x7FF):
+        raise BadDatagram(f"arbitration_id {can_id!r} is not a CAN id")
+    if not isinstance(payload, bytes) or len(payload) > 8:
+        raise BadDatagram("data is not at most 8 bytes")
+    return Frame(can_id, payload, bool(m.get("is_error_frame", False)))
+
+
+class _UdpMulticastWire:
+    """Datagrams of a python-can ``udp_multicast`` bus, read and written on a duplicate of its socket.
+
+    The duplicate shares the socket (group membership, loop-back, receive buffer) and closes only itself.
+    Reads do not block (``MSG_DONTWAIT``); the socket's own mode is left to python-can.
+    """
+
+    def __init__(self, fd: int, group: str, port: int) -> None:
+        self.sock = socket.socket(fileno=os.dup(fd))
+        self.destination = (group, port)
+        self.bad = 0
+
+    def recv(self) -> bytes | None:
+        try:
+            return self.sock.recv(MAX_DATAGRAM, socket.MSG_DONTWAIT)
+        except (BlockingIOError, InterruptedError):
+            return None
+
+    def send(self, frame: Frame) -> None:
+        self.sock.sendto(pack_datagram(frame, time.time()), self.destination)
+
+    def close(self) -> None:
+        self.sock.close()
 
 
 class _SharedBus:
@@ -86,19 +182,23 @@ class _SharedBus:
         self._fd = -1
         self._thread: threading.Thread | None = None
         self._stop = threading.Event()
+        self.wire: _UdpMulticastWire | None = None
 
-    def start(self, name: str, receive_buffer: int, enlarge: bool) -> None:
+    def start(self, name: str, receive_buffer: int, config: CanBusConfig) -> None:
         bus = self.bus
         assert bus is not None
         try:
             fd = bus.fileno()
         except NotImplementedError:
             fd = -1
-        if fd >= 0 and enlarge:
+        # a CAN FD bus (option ``fd``) stays with python-can: the wire carries classic frames only
+        multicast = config.interface == "udp_multicast" and fd >= 0 and not config.options.get("fd")
+        if multicast:
             _enlarge_receive_buffer(fd, receive_buffer, name)
+            self.wire = _UdpMulticastWire(fd, config.channel, config.port)
         if fd >= 0:
             try:
-                self.loop.add_reader(fd, self._drain)
+                self.loop.add_reader(fd, self._drain_wire if multicast else self._drain)
                 self._fd = fd
             except (NotImplementedError, ValueError, OSError):
                 fd = -1
@@ -113,6 +213,9 @@ class _SharedBus:
         if self._fd >= 0:
             self.loop.remove_reader(self._fd)
             self._fd = -1
+        if self.wire is not None:
+            self.wire.close()
+            self.wire = None
         if self._thread is not None:
             self._stop.set()
             await asyncio.to_thread(self._thread.join, 1.0)
@@ -159,7 +262,9 @@ class _SharedBus:
 
     def _drain(self) -> None:
         bus = self.bus
-        while bus is not None:
+        for _ in range(DRAIN_BATCH):
+            if bus is None:
+                return
             try:
                 msg = bus.recv(timeout=0)
             except can.CanError as exc:
@@ -171,6 +276,28 @@ class _SharedBus:
             if frame is not None:
                 self.deliver(frame, time.monotonic())
             bus = self.bus  # a handler may have closed the last node
+
+    def _drain_wire(self) -> None:
+        for _ in range(DRAIN_BATCH):
+            wire = self.wire  # a handler may have closed the last node
+            if wire is None:
+                return
+            try:
+                data = wire.recv()
+            except OSError as exc:
+                log.warning("CAN receive failed: %s", exc)
+                return
+            if data is None:
+                return
+            try:
+                frame = unpack_datagram(data)
+            except BadDatagram as exc:
+                wire.bad += 1
+                if wire.bad & (wire.bad - 1) == 0:  # the 1st, 2nd, 4th, 8th ...: a flood does not fill the log
+                    log.warning("CAN: dropped a datagram that is no CAN frame (%d so far): %s", wire.bad, exc)
+                continue
+            if frame is not None:
+                self.deliver(frame, time.monotonic())
 
     def _read_thread(self) -> None:
         while not self._stop.is_set():
@@ -270,7 +397,7 @@ class CanNode:
                 raise HardwareError(f"{self.name}: cannot open CAN bus {kwargs}: {exc}") from exc
             shared = _SharedBus(key, bus, loop, self.config.interface)
             try:
-                shared.start(self.name, self.receive_buffer, enlarge=self.config.interface == "udp_multicast")
+                shared.start(self.name, self.receive_buffer, self.config)
             except BaseException:
                 bus.shutdown()
                 raise
@@ -297,6 +424,14 @@ class CanNode:
         bus = None if shared is None else shared.bus
         if shared is None or bus is None:
             raise HardwareError(f"{self.name}: CAN bus is not open")
+        wire = shared.wire
+        if wire is not None:
+            try:
+                wire.send(frame)
+            except OSError as exc:
+                raise HardwareError(f"{self.name}: CAN send failed: {exc}") from exc
+            self.sent += 1
+            return  # the kernel loops multicast back: the reader delivers it to this process's nodes
         msg = can.Message(
             arbitration_id=frame.can_id,
             data=frame.data,

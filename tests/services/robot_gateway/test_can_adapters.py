@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import asyncio
 import math
+import socket
 import time
 import uuid
 from collections.abc import AsyncIterator, Callable
@@ -26,7 +27,13 @@ from services.robot_gateway.adapters.base import (
     Status,
     SwitchInterface,
 )
-from services.robot_gateway.adapters.can_bus import CanNode
+from services.robot_gateway.adapters.can_bus import (
+    DRAIN_BATCH,
+    BadDatagram,
+    CanNode,
+    pack_datagram,
+    unpack_datagram,
+)
 from services.robot_gateway.adapters.force import CanForceAdapter
 from services.robot_gateway.adapters.instrument import CanInstrumentAdapter
 from services.robot_gateway.adapters.switches import CanSwitchAdapter
@@ -507,3 +514,91 @@ async def test_error_frames_reach_every_node_of_the_process() -> None:
     finally:
         await a.close()
         await b.close()
+
+
+# --- the udp_multicast wire -------------------------------------------------------------
+
+
+@pytest.mark.parametrize(
+    "frame", [Frame(0x181, b"\x01\x02\x03"), Frame(0x7FF, b""), Frame(0x080, bytes(8), error=True)]
+)
+def test_datagrams_are_python_can_udp_multicast_messages_both_ways(frame: Frame) -> None:
+    from can.interfaces.udp_multicast.utils import pack_message, unpack_message
+
+    msg = unpack_message(pack_datagram(frame, 12.5), check=True)
+    assert (msg.arbitration_id, bytes(msg.data), msg.is_error_frame) == (frame.can_id, frame.data, frame.error)
+    assert (msg.dlc, msg.is_extended_id, msg.is_fd, msg.timestamp) == (len(frame.data), False, False, 12.5)
+    sent = can.Message(arbitration_id=frame.can_id, data=frame.data, is_extended_id=False, is_error_frame=frame.error)
+    assert unpack_datagram(pack_message(sent)) == frame
+
+
+def test_bad_datagrams_are_refused_with_the_reason() -> None:
+    import msgpack
+
+    base = {"arbitration_id": 0x181, "is_extended_id": False, "data": b"\x01", "is_error_frame": False}
+    cases = {
+        b"\xc1 not msgpack": "not msgpack",
+        msgpack.packb([1, 2, 3]): "not a map",
+        msgpack.packb({**base, "arbitration_id": 0x800}): "arbitration_id",
+        msgpack.packb({**base, "arbitration_id": -1}): "arbitration_id",
+        msgpack.packb({**base, "arbitration_id": "0x181"}): "arbitration_id",
+        msgpack.packb({**base, "data": bytes(9)}, use_bin_type=True): "at most 8 bytes",
+        msgpack.packb({**base, "data": "text"}, use_bin_type=True): "at most 8 bytes",
+    }
+    for data, reason in cases.items():
+        with pytest.raises(BadDatagram, match=reason):
+            unpack_datagram(data)
+    # an extended id is a CAN id; a CAN FD frame is not for this bus and is skipped, not an error
+    extended = msgpack.packb({**base, "arbitration_id": 0x1ABCDEF, "is_extended_id": True}, use_bin_type=True)
+    assert unpack_datagram(extended) == Frame(0x1ABCDEF, b"\x01")
+    assert unpack_datagram(msgpack.packb({**base, "is_fd": True}, use_bin_type=True)) is None
+
+
+async def test_a_bad_datagram_on_the_group_is_dropped_and_the_next_frame_arrives() -> None:
+    config = CanBusConfig(port=free_udp_port())
+    node = CanNode(config, "listener")
+    ear = Ear(node, X, SENTINEL)
+    other = external(config)
+    raw = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    try:
+        await node.open()
+        raw.sendto(b"\x00garbage", (config.channel, config.port))
+        raw.sendto(b"\xc1", (config.channel, config.port))
+        put(other, X)
+        put(other, SENTINEL)
+        await wait_for(lambda: SENTINEL in ear.ids, "the frame after the bad datagrams")
+        assert ear.ids == [X, SENTINEL]
+        shared = node._shared
+        assert shared is not None and shared.wire is not None and shared.wire.bad == 2
+    finally:
+        raw.close()
+        await node.close()
+        other.shutdown()
+
+
+async def test_a_backlog_is_read_in_batches_that_let_other_callbacks_run() -> None:
+    """The reader takes DRAIN_BATCH frames per turn of the loop: a callback made ready by the first
+    frame (a due control tick, say) runs before the rest of the backlog is decoded."""
+    config = CanBusConfig(port=free_udp_port())
+    node = CanNode(config, "listener")
+    loop = asyncio.get_running_loop()
+    seen: list[int] = []
+    at_other_callback: list[int] = []
+    total = 3 * DRAIN_BATCH + 5
+
+    def on_frame(frame: Frame, stamp: float) -> None:
+        seen.append(frame.can_id)
+        if len(seen) == 1:
+            loop.call_soon(lambda: at_other_callback.append(len(seen)))
+
+    node.subscribe(X, on_frame)
+    other = external(config)
+    try:
+        await node.open()
+        for _ in range(total):  # queued in the socket before the loop reads any (loopback delivery is synchronous)
+            put(other, X)
+        await wait_for(lambda: len(seen) == total, "the whole backlog")
+        assert at_other_callback == [DRAIN_BATCH]
+    finally:
+        await node.close()
+        other.shutdown()
