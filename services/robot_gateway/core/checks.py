@@ -39,6 +39,7 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
+import numpy.typing as npt
 from numpy.typing import ArrayLike
 
 from shared.errors import InvalidInput
@@ -97,6 +98,14 @@ def _scalar(x: object, name: str) -> float:
     if not math.isfinite(value):
         raise InvalidInput(f"{name} must be finite, got {x!r}", field=name)
     return value
+
+
+def _first_failing(ok: npt.NDArray[np.bool_]) -> int | None:
+    """Index of the first False in ``ok``, None if all are True (the passing case, every cycle, costs one
+    ``all``, without building an index array)."""
+    if ok.all():
+        return None
+    return int(np.argmin(ok))
 
 
 class SetpointGuard:
@@ -180,9 +189,8 @@ class SetpointGuard:
             raise InvalidInput(f"Expected q_ref with shape ({self.n},), got {ref.shape}", field="q_ref")
         reach = self.v_max * float(horizon)
         gap = np.abs(arr - ref)
-        bad = np.flatnonzero(~(gap <= reach * (1.0 + self.tolerance)))
-        if bad.size:
-            j = int(bad[0])
+        j = _first_failing(gap <= reach * (1.0 + self.tolerance))
+        if j is not None:
             value, limit = _fmt_pair(float(gap[j]), float(reach[j]))
             return Rejection(
                 "velocity",
@@ -218,9 +226,8 @@ class SetpointGuard:
         if v_prev.shape != (self.n,):
             raise InvalidInput(f"Expected v_prev with shape ({self.n},), got {v_prev.shape}", field="v_prev")
         v = (arr - q_prev) / self.dt
-        bad = np.flatnonzero(~(np.abs(v) <= self._v_lim))
-        if bad.size:
-            j = int(bad[0])
+        j = _first_failing(np.abs(v) <= self._v_lim)
+        if j is not None:
             value, limit = _fmt_pair(abs(float(v[j])), float(self.v_max[j]))
             return Rejection(
                 "velocity",
@@ -228,9 +235,8 @@ class SetpointGuard:
                 joint=j,
             )
         acc = (v - v_prev) / self.dt
-        bad = np.flatnonzero(~(np.abs(acc) <= self._a_lim))
-        if bad.size:
-            j = int(bad[0])
+        j = _first_failing(np.abs(acc) <= self._a_lim)
+        if j is not None:
             value, limit = _fmt_pair(abs(float(acc[j])), float(self.a_max[j]))
             return Rejection(
                 "acceleration",
@@ -251,19 +257,17 @@ class SetpointGuard:
         if raw.shape != (self.n,):
             return None, Rejection("shape", f"expected {self.n} joint positions, got shape {raw.shape}")
         arr = raw.astype(np.float64, copy=False)
-        bad = np.flatnonzero(~np.isfinite(arr))
-        if bad.size:
-            j = int(bad[0])
+        j = _first_failing(np.isfinite(arr))
+        if j is not None:
             return None, Rejection("not_finite", f"j{j + 1} = {arr[j]} is not a finite number", joint=j)
         return arr, None
 
     def _check_limits(self, q: FloatArray) -> Rejection | None:
         lo = self.limits[:, 0]
         hi = self.limits[:, 1]
-        bad = np.flatnonzero(~((q >= lo) & (q <= hi)))
-        if not bad.size:
+        j = _first_failing((q >= lo) & (q <= hi))
+        if j is None:
             return None
-        j = int(bad[0])
         if q[j] > hi[j]:
             value, limit = _fmt_pair(float(q[j]), float(hi[j]))
             return Rejection("joint_limit", f"j{j + 1} = {value} rad is above its upper limit {limit} rad", joint=j)

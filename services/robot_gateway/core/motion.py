@@ -59,6 +59,11 @@ Choices the thesis and the issue leave open, and why:
   ``q1`` so that the last samples approach it without a rounding step, and
   every sample is clipped to the segment between ``q0`` and ``q1`` so that
   rounding never pushes a joint past a target that lies on its limit.
+* The stream's step, every cycle of every streaming arm, is one compiled loop
+  over the joints (:func:`_advance_kernel`, numba where it imports): the same
+  operations in the same order as the NumPy expressions of
+  :meth:`TrackingFilter.advance_reference`, so the same numbers bit for bit
+  (tested), at a tenth of the time of the dozen NumPy calls on six elements.
 """
 
 from __future__ import annotations
@@ -69,6 +74,7 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from shared.errors import InvalidInput
+from shared.jit import AVAILABLE, njit
 from shared.kinematics.transforms import FloatArray
 
 __all__ = ["JointMove", "StopProfile", "TrackingFilter", "braking_speed"]
@@ -283,7 +289,18 @@ class TrackingFilter:
     def advance(self, goal: FloatArray) -> tuple[FloatArray, FloatArray]:
         """:meth:`step` for a caller that checked ``goal`` already (the gateway's stream, every cycle): no
         validation, and the returned arrays are the filter's new state itself, which the next step replaces
-        rather than changes."""
+        rather than changes. ``goal`` must be a float64 array of shape (n,)."""
+        if not COMPILED:
+            return self.advance_reference(goal)
+        q_new = np.empty_like(self.q)
+        v_new = np.empty_like(self.q)
+        _advance_kernel(goal, self.q, self.v, self._adt, self.v_max, self.dt, q_new, v_new)
+        self.q = q_new
+        self.v = v_new
+        return q_new, v_new
+
+    def advance_reference(self, goal: FloatArray) -> tuple[FloatArray, FloatArray]:
+        """:meth:`advance` in NumPy: the reference of the compiled kernel, and the path without numba."""
         dt, adt = self.dt, self._adt
         e = goal - self.q
         dist = np.abs(e)
@@ -302,3 +319,40 @@ class TrackingFilter:
         self.q = q_new
         self.v = v_new
         return q_new, v_new
+
+
+def _advance_kernel_py(
+    goal: FloatArray,
+    q: FloatArray,
+    v: FloatArray,
+    adt: FloatArray,
+    v_max: FloatArray,
+    dt: float,
+    q_out: FloatArray,
+    v_out: FloatArray,
+) -> None:
+    """:meth:`TrackingFilter.advance_reference` joint by joint, each operation as there (the reference's
+    ``np.clip(x, lo, hi)`` is ``min(max(x, lo), hi)``); writes ``q_out`` and ``v_out``."""
+    for i in range(q.shape[0]):
+        e = goal[i] - q[i]
+        dist = abs(e)
+        u = dist / (adt[i] * dt)
+        m = np.floor((np.sqrt(8.0 * u + 1.0) - 1.0) * 0.5)
+        v_brake = adt[i] * (u + 0.5 * m * (m + 1.0)) / (m + 1.0)
+        s = np.sign(e)
+        v_want = s * min(min(dist / dt, v_brake), v_max[i])
+        v_new = v[i] + min(max(v_want - v[i], -adt[i]), adt[i])
+        v_land = e / dt
+        land = abs(v_land) <= min(adt[i], v_max[i]) and abs(v_land - v[i]) <= adt[i]
+        q_new = q[i] + v_new * dt
+        r = goal[i] - q_new
+        past = np.sign(r) == -s and abs(r) <= 1e-12 * (1.0 + abs(goal[i]))
+        if land or past:
+            q_new = goal[i]
+        q_out[i] = q_new
+        v_out[i] = (q_new - q[i]) / dt
+
+
+#: Whether :meth:`TrackingFilter.advance` runs the compiled kernel (numba imported).
+COMPILED = AVAILABLE
+_advance_kernel = njit(_advance_kernel_py)

@@ -11,6 +11,7 @@ import math
 import numpy as np
 import pytest
 
+from services.robot_gateway.core import motion
 from services.robot_gateway.core.checks import SetpointGuard
 from services.robot_gateway.core.motion import TrackingFilter
 from shared.errors import InvalidInput
@@ -59,8 +60,14 @@ def test_no_overshoot_on_a_fixed_target() -> None:
     assert np.all(qs <= goal)
 
 
+@pytest.mark.parametrize("compiled", [True, False], ids=["compiled", "numpy"])
 @pytest.mark.parametrize("seed", [0, 1, 2, 3])
-def test_random_target_streams_always_pass_the_guard(seed: int) -> None:
+def test_random_target_streams_always_pass_the_guard(
+    seed: int, compiled: bool, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    if compiled and not motion.COMPILED:
+        pytest.skip("numba is not installed")
+    monkeypatch.setattr(motion, "COMPILED", compiled)
     rng = np.random.default_rng(seed)
     f = TrackingFilter(np.zeros(6), V, A, DT)
     g = guard()
@@ -73,6 +80,29 @@ def test_random_target_streams_always_pass_the_guard(seed: int) -> None:
     # It follows: after the stream stops the filter reaches the last target.
     run(f, np.tile(targets[-1], (3000, 1)), g)
     np.testing.assert_array_equal(f.q, targets[-1])
+
+
+@pytest.mark.skipif(not motion.COMPILED, reason="numba is not installed")
+@pytest.mark.parametrize("seed", [0, 1])
+def test_the_compiled_step_equals_the_numpy_reference_bit_for_bit(seed: int) -> None:
+    """Random limits, start velocities and targets from a nanometre to a radian away, moving now and
+    then: landings, braking onto the target, overshoots of a target that reverses."""
+    rng = np.random.default_rng(seed)
+    for _ in range(200):
+        v_max, a_max = rng.uniform(0.1, 3.0, 6), rng.uniform(0.5, 20.0, 6)
+        q0 = rng.uniform(-2.0, 2.0, 6)
+        compiled, reference = TrackingFilter(q0, v_max, a_max, DT), TrackingFilter(q0, v_max, a_max, DT)
+        v0 = rng.uniform(-1.0, 1.0, 6) * v_max
+        compiled.reset(q0, v0)
+        reference.reset(q0, v0)
+        goal = q0 + rng.choice([1e-9, 1e-5, 1e-3, 0.1, 1.0]) * rng.standard_normal(6)
+        for k in range(60):
+            if k % 15 == 14:
+                goal = goal + 0.01 * rng.standard_normal(6)
+            q_c, v_c = compiled.advance(goal)
+            q_r, v_r = reference.advance_reference(goal)
+            np.testing.assert_array_equal(q_c, q_r)
+            np.testing.assert_array_equal(v_c, v_r)
 
 
 def test_reset_takes_over_a_moving_setpoint() -> None:
