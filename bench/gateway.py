@@ -22,8 +22,12 @@ every 3 ms with a slow sine of a few degrees around home for ``--seconds``.
 * ``tick_lateness``: how late each control tick started against its
   absolute 3 ms deadline (the arms' own lateness rings), over every arm.
 
-Lines of its own before those: per arm, and ``tick_work`` (the time one arm's
-tick takes, checks and kinematics included) and ``collision_check`` (each
+Lines of its own before those: per arm (with ``write gaps>cycle``, the times
+its adapter wrote nothing for longer than a controller cycle: only such a gap
+can cost the controller a fresh MOVE), ``stalls`` (those gaps of every arm, in
+all, split by :mod:`bench._stalls` into the time the loop's thread ran, waited
+for a CPU, or neither), ``steal`` (/proc/stat), and ``tick_work`` (the time one
+arm's tick takes, checks and kinematics included) and ``collision_check`` (each
 whole-cell check, at the ticks and in the ``servo_jp`` calls), both over the
 warm-up and the window.
 """
@@ -43,6 +47,7 @@ from typing import Any
 
 import numpy as np
 
+from bench._stalls import Gaps, ThreadClock, gaps
 from bench.sim import _controller_counts, _get, _start_sim
 from services.robot_gateway.arm import ArmRuntime
 from services.robot_gateway.gateway import Gateway
@@ -53,7 +58,9 @@ from shared.realtime import enter_realtime
 from shared.schemas.state import OperatingState
 
 PERIOD = 0.003
+CYCLE = 0.00711  # the simulated MELFA controllers' real-time cycle
 WARMUP = 1.0
+Sample = tuple[float, float, float]
 
 
 def _steal_s() -> float | None:
@@ -79,12 +86,14 @@ def _timed(obj: Any, name: str, into: list[float]) -> None:
     setattr(obj, name, timed)
 
 
-def _stamp_writes(rt: ArmRuntime, stamps: list[float]) -> None:
+def _stamp_writes(rt: ArmRuntime, stamps: list[float], clock: ThreadClock, sched: list[Sample]) -> None:
     adapter = rt.adapter
     write = adapter.write
 
     def timed(t: float, dt: float, q: Any) -> Any:
-        stamps.append(time.perf_counter())
+        sample = clock.sample()
+        stamps.append(sample[0])
+        sched.append(sample)
         return write(t, dt, q)
 
     adapter.write = timed  # type: ignore[method-assign]
@@ -118,7 +127,7 @@ def _latencies(calls: list[float], writes: list[float]) -> np.ndarray:
 
 async def _run(seconds: float, collision: bool) -> None:
     with tempfile.TemporaryDirectory(prefix="aramis-bench-gateway-") as tmp:
-        proc, url = _start_sim(Path(tmp), 0.00711)
+        proc, url = _start_sim(Path(tmp), CYCLE)
         try:
             data = _get(f"{url}/cell")
             assert data is not None
@@ -139,8 +148,10 @@ async def _run(seconds: float, collision: bool) -> None:
             homes = home_postures(cell)
             writes: dict[str, list[float]] = {rt.name: [] for rt in arms}
             calls: dict[str, list[float]] = {rt.name: [] for rt in arms}
+            clock = ThreadClock()  # the loop's thread: the writes happen in its ticks
+            sched: dict[str, list[Sample]] = {rt.name: [] for rt in arms}
             for rt in arms:
-                _stamp_writes(rt, writes[rt.name])
+                _stamp_writes(rt, writes[rt.name], clock, sched[rt.name])
             tick_work: list[float] = []
             check_work: list[float] = []
             for rt in arms:
@@ -162,6 +173,7 @@ async def _run(seconds: float, collision: bool) -> None:
             after = await asyncio.to_thread(_controller_counts, url)
             faulted = [rt.name for rt in arms if rt.sm.state is OperatingState.FAULT]
             lat_all, tick_all = [], []
+            arm_gaps: dict[str, Gaps] = {}
             for rt, rej in zip(arms, rejected, strict=True):
                 c = [x for x in calls[rt.name] if x >= t_window]
                 lat = _latencies(c, writes[rt.name])
@@ -170,12 +182,17 @@ async def _run(seconds: float, collision: bool) -> None:
                 lat_all.append(lat)
                 tick_all.append(tick)
                 d = after[rt.name] - before[rt.name]
+                arm_gaps[rt.name] = gaps((x for x in sched[rt.name] if x[0] >= t_window), CYCLE)
                 p50 = np.percentile(lat, 50) * 1e6 if lat.size else float("nan")
                 print(
                     f"  {rt.name}: calls {len(c)} rejected {rej} controller cycles {d.cycles} missed {d.missed} "
                     f"{d.simulator_lateness()} "
-                    f"latency p50 {p50:.0f} us ticks {tick.size} late>period {int(np.sum(tick > PERIOD))}"
+                    f"latency p50 {p50:.0f} us ticks {tick.size} late>period {int(np.sum(tick > PERIOD))} "
+                    f"write gaps>cycle {arm_gaps[rt.name].count}"
                 )
+            if clock.available:
+                print(f"  stalls: one arm's writes: {sum(arm_gaps.values(), Gaps.NONE).describe(CYCLE)}")
+            clock.close()
             if steal0 is not None and steal1 is not None:
                 print(f"  steal: {1e3 * (steal1 - steal0):.0f} ms of CPU time the hypervisor took during the window")
             if faulted:

@@ -1,0 +1,110 @@
+"""Where a control loop's gaps went: its own work, a wait for a CPU, or neither (the machine).
+
+A controller cycle gets no fresh setpoint only when the loop that sends them writes nothing for longer than
+the cycle. To say why such a gap happened, each write is stamped with the wall clock and the loop thread's
+scheduler times from ``/proc/thread-self/schedstat`` (Linux; the kernel's per-task ``sched_info``): the time
+it was runnable but waiting in the guest's run queue, and, from ``time.thread_time()``, the time it ran on a
+CPU (the kernel's run time in ``schedstat`` is brought up to date only at a switch or a scheduler tick, up
+to 4 ms late for a thread reading its own; ``CLOCK_THREAD_CPUTIME_ID`` is exact). Over a gap:
+
+* ``ran``: the loop's thread executing (Python code, the kernel on its behalf), which on this kernel
+  (``CONFIG_PARAVIRT_TIME_ACCOUNTING``) excludes the time the hypervisor took the CPU away from it;
+* ``waited``: runnable while other tasks of this machine had the CPUs, what real-time scheduling removes;
+* ``neither``: the rest, asleep although a tick was due, or descheduled by the hypervisor (steal). Up to
+  one control period of each gap is the loop's ordinary wait for its next deadline.
+
+A sample costs about a microsecond with ``os.pread`` on a kept descriptor. Where it cannot be read
+(not Linux), the samples are ``None`` and the report says so.
+"""
+
+from __future__ import annotations
+
+import os
+import time
+from collections.abc import Iterable
+from dataclasses import dataclass
+from typing import ClassVar
+
+
+class ThreadClock:
+    """Samples of the calling thread's wall clock, run time and run-queue wait (s); open it in that thread."""
+
+    def __init__(self) -> None:
+        try:
+            self._fd: int | None = os.open("/proc/thread-self/schedstat", os.O_RDONLY)
+        except OSError:
+            self._fd = None
+
+    @property
+    def available(self) -> bool:
+        return self._fd is not None
+
+    def sample(self) -> tuple[float, float, float]:
+        """``(perf_counter, ran, waited)``; the last two are NaN where the kernel gives no schedstat."""
+        t = time.perf_counter()
+        if self._fd is None:
+            return t, float("nan"), float("nan")
+        waited = int(os.pread(self._fd, 128, 0).split()[1]) * 1e-9
+        return t, time.thread_time(), waited
+
+    def close(self) -> None:
+        if self._fd is not None:
+            os.close(self._fd)
+            self._fd = None
+
+
+@dataclass(frozen=True)
+class Gaps:
+    """Gaps longer than a threshold between consecutive samples: count, total and its three parts (s)."""
+
+    count: int
+    total: float
+    ran: float
+    waited: float
+    longest: float
+
+    NONE: ClassVar[Gaps]
+
+    def __add__(self, other: Gaps) -> Gaps:
+        return Gaps(
+            self.count + other.count,
+            self.total + other.total,
+            self.ran + other.ran,
+            self.waited + other.waited,
+            max(self.longest, other.longest),
+        )
+
+    @property
+    def neither(self) -> float:
+        return self.total - self.ran - self.waited
+
+    def describe(self, threshold: float) -> str:
+        if self.count == 0:
+            return f"no gap longer than {threshold * 1e3:.2f} ms"
+        return (
+            f"{self.count} gaps longer than {threshold * 1e3:.2f} ms, {self.total * 1e3:.0f} ms in all "
+            f"(longest {self.longest * 1e3:.1f} ms): the loop ran {self.ran * 1e3:.0f} ms, "
+            f"waited for a CPU {self.waited * 1e3:.0f} ms, neither {self.neither * 1e3:.0f} ms"
+        )
+
+
+Gaps.NONE = Gaps(0, 0.0, 0.0, 0.0, 0.0)
+
+
+def gaps(samples: Iterable[tuple[float, float, float]], threshold: float) -> Gaps:
+    """The gaps longer than ``threshold`` between consecutive samples of one thread (sorted by time)."""
+    count, total, ran, waited, longest = 0, 0.0, 0.0, 0.0, 0.0
+    prev: tuple[float, float, float] | None = None
+    for s in sorted(samples):
+        if prev is not None and s[0] - prev[0] > threshold:
+            g = s[0] - prev[0]
+            count += 1
+            total += g
+            ran += s[1] - prev[1]
+            waited += s[2] - prev[2]
+            longest = max(longest, g)
+        prev = s
+    return Gaps(count, total, ran, waited, longest)
+
+
+__all__ = ["Gaps", "ThreadClock", "gaps"]
