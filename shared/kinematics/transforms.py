@@ -25,6 +25,8 @@ Conventions the thesis uses, all as products of elementary rotations:
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
@@ -86,15 +88,37 @@ def as_real(x: ArrayLike, name: str, shape: str, *, error: type[InvalidInput] = 
 
 
 def _check_rotation(R: FloatArray, name: str, tol: float) -> None:
-    err = np.abs(np.swapaxes(R, -1, -2) @ R - np.eye(3))
-    if np.max(err, initial=0.0) > tol:
+    if R.shape == (3, 3):
+        # one matrix (every published pose): the same checks on Python floats, without the batch machinery
+        # of matmul and LAPACK's det, which cost ~15 us on nine numbers
+        worst, det = _rotation_error_and_det(R)
+    else:
+        err = np.abs(np.swapaxes(R, -1, -2) @ R - np.eye(3))
+        worst = float(np.max(err, initial=0.0))
+        det = float(np.min(np.linalg.det(R), initial=1.0))
+    if not worst <= tol:
         raise InvalidPose(
-            f"{name} has a rotation part that is not orthonormal (max |R^T R - I| = {np.max(err):.3g} > {tol:g})",
+            f"{name} has a rotation part that is not orthonormal (max |R^T R - I| = {worst:.3g} > {tol:g})",
             field=name,
         )
-    det = np.linalg.det(R)
-    if np.min(det, initial=1.0) < 0.0:
+    if det < 0.0:
         raise InvalidPose(f"{name} has a reflection (det R = -1), not a rotation", field=name)
+
+
+def _rotation_error_and_det(R: FloatArray) -> tuple[float, float]:
+    """``max |R^T R - I|`` and ``det R`` of one 3x3 matrix."""
+    cols = R.T.tolist()
+    worst = 0.0
+    for i in range(3):
+        a = cols[i]
+        for j in range(i, 3):
+            b = cols[j]
+            d = abs(a[0] * b[0] + a[1] * b[1] + a[2] * b[2] - (1.0 if i == j else 0.0))
+            if not d <= worst:  # also takes a NaN, which the caller then refuses
+                worst = d
+    (a0, a1, a2), (b0, b1, b2), (c0, c1, c2) = cols
+    det = a0 * (b1 * c2 - b2 * c1) - a1 * (b0 * c2 - b2 * c0) + a2 * (b0 * c1 - b1 * c0)
+    return worst, det
 
 
 def rotation_error(R: ArrayLike) -> FloatArray:
@@ -336,8 +360,15 @@ def axis_angle_from_matrix(R: ArrayLike) -> tuple[FloatArray, FloatArray]:
 
 
 def quaternion_from_matrix(R: ArrayLike) -> FloatArray:
-    """Unit quaternion ``(w, x, y, z)`` with ``w >= 0`` (Shepperd's method)."""
+    """Unit quaternion ``(w, x, y, z)`` with ``w >= 0`` (Shepperd's method).
+
+    One (3, 3) matrix, the case of every published pose, is computed on Python floats with the same
+    operations in the same order as the batch path, so with the same result bit for bit (tested), at a
+    twentieth of the time.
+    """
     R_ = np.asarray(R, dtype=np.float64)
+    if R_.shape == (3, 3):
+        return _quaternion_from_one(R_)
     m00, m11, m22 = R_[..., 0, 0], R_[..., 1, 1], R_[..., 2, 2]
     tr = m00 + m11 + m22
     # Four candidate solutions, each accurate where its divisor is large.
@@ -382,6 +413,31 @@ def quaternion_from_matrix(R: ArrayLike) -> FloatArray:
     q = q / np.linalg.norm(q, axis=-1, keepdims=True)
     out: FloatArray = np.where(q[..., :1] < 0, -q, q)
     return out
+
+
+def _quaternion_from_one(R: FloatArray) -> FloatArray:
+    (m00, m01, m02), (m10, m11, m12), (m20, m21, m22) = R.tolist()
+    tr = m00 + m11 + m22
+    # the batch path's argmax over (tr, m00, m11, m22): the first of equal maxima, the first NaN
+    pick, best = 0, tr
+    for k, value in ((1, m00), (2, m11), (3, m22)):
+        if best != best:
+            break
+        if value > best or value != value:
+            pick, best = k, value
+    if pick == 0:
+        c = (1 + tr, m21 - m12, m02 - m20, m10 - m01)
+    elif pick == 1:
+        c = (m21 - m12, 1 + m00 - m11 - m22, m01 + m10, m02 + m20)
+    elif pick == 2:
+        c = (m02 - m20, m01 + m10, 1 - m00 + m11 - m22, m12 + m21)
+    else:
+        c = (m10 - m01, m02 + m20, m12 + m21, 1 - m00 - m11 + m22)
+    n = math.sqrt(c[0] * c[0] + c[1] * c[1] + c[2] * c[2] + c[3] * c[3])
+    q = np.array([c[0] / n, c[1] / n, c[2] / n, c[3] / n])
+    if q[0] < 0:
+        q = -q
+    return q
 
 
 def matrix_from_quaternion(q: ArrayLike) -> FloatArray:

@@ -716,6 +716,23 @@ def test_batch_values_match_single_values() -> None:
         np.testing.assert_array_equal([a[idx], b[idx], c[idx]], tf.euler_zyx_from_matrix(R[idx]))
 
 
+def test_the_single_matrix_quaternion_equals_the_batch_bit_for_bit() -> None:
+    """Every branch of Shepperd's choice (trace, then each diagonal element largest), half turns about
+    each axis, ties on the diagonal, and NaN: the one-matrix path on floats gives the batch's numbers."""
+    rng = np.random.default_rng(83)
+    R = list(random_rotations(rng, 4000))
+    for axis in np.eye(3):
+        for angle in (0.0, 0.5 * np.pi, np.pi, -0.5 * np.pi, np.pi - 1e-9, 2.0):
+            R.append(rodrigues(axis, angle))
+    R += [np.diag([-1.0, -1.0, 1.0]), np.diag([1.0, -1.0, -1.0]), np.diag([-1.0, 1.0, -1.0])]
+    nan = np.eye(3)
+    nan[1, 1] = np.nan
+    R += [nan, np.full((3, 3), np.nan)]
+    batch = tf.quaternion_from_matrix(np.array(R))
+    for Ri, qi in zip(R, batch, strict=True):
+        np.testing.assert_array_equal(tf.quaternion_from_matrix(Ri), qi)
+
+
 def test_broadcasting() -> None:
     rng = np.random.default_rng(82)
     # Angles broadcast against each other.
