@@ -8,7 +8,9 @@ Prints, after a line per arm (read by a program, keep the format)::
 The simulated cell runs as its own process (the service ``aramis sim``
 starts, on free ports), the gateway in this one, as the service would: one
 control task per arm every 3 ms, the whole-cell collision check on every
-setpoint that moves, the simulator's MELFA controllers at 7.11 ms. All four
+setpoint that moves, the full-rate state of every arm published on NATS (an
+embedded nats-server of its own, as ``aramis up`` starts one; ``--no-bus``
+leaves it out), the simulator's MELFA controllers at 7.11 ms. All four
 arms are enabled and homed; then a stream task per arm calls ``servo_jp``
 every 3 ms with a slow sine of a few degrees around home for ``--seconds``.
 
@@ -52,6 +54,7 @@ from bench.sim import _controller_counts, _get, _start_sim
 from services.robot_gateway.arm import ArmRuntime
 from services.robot_gateway.gateway import Gateway
 from services.robot_gateway.settings import GatewaySettings
+from shared.bus import Bus, connect
 from shared.cell import CellConfig, home_postures
 from shared.config import ServiceSettings
 from shared.realtime import enter_realtime
@@ -125,15 +128,18 @@ def _latencies(calls: list[float], writes: list[float]) -> np.ndarray:
     return np.asarray(out)
 
 
-async def _run(seconds: float, collision: bool) -> None:
+async def _run(seconds: float, collision: bool, with_bus: bool) -> None:
     with tempfile.TemporaryDirectory(prefix="aramis-bench-gateway-") as tmp:
         proc, url = _start_sim(Path(tmp), CYCLE)
+        bus: Bus | None = None
         try:
             data = _get(f"{url}/cell")
             assert data is not None
             cell = CellConfig.model_validate(data)
-            settings = GatewaySettings(data_dir=Path(tmp), robot_gateway_collision=collision)
-            gateway = Gateway(cell, settings)
+            settings = GatewaySettings(data_dir=Path(tmp), nats_url=None, robot_gateway_collision=collision)
+            if with_bus:
+                bus = await connect(settings, name="robot_gateway")
+            gateway = Gateway(cell, settings, bus)
             await gateway.start()
             arms = list(gateway.arms.values())
             for rt in arms:
@@ -166,10 +172,12 @@ async def _run(seconds: float, collision: bool) -> None:
             await asyncio.sleep(WARMUP)
             before = await asyncio.to_thread(_controller_counts, url)
             steal0 = _steal_s()
+            published0 = bus.nc.stats["out_msgs"] if bus is not None else 0
             ticks0 = {rt.name: rt.ticks for rt in arms}
             t_window = time.perf_counter()
             rejected = await asyncio.gather(*tasks)
             steal1 = _steal_s()
+            published = (bus.nc.stats["out_msgs"] - published0) if bus is not None else None
             after = await asyncio.to_thread(_controller_counts, url)
             faulted = [rt.name for rt in arms if rt.sm.state is OperatingState.FAULT]
             lat_all, tick_all = [], []
@@ -201,8 +209,12 @@ async def _run(seconds: float, collision: bool) -> None:
                 sim_log = (Path(tmp) / "sim.log").read_text(errors="replace").splitlines()
                 for line in sim_log[-8:]:
                     print(f"  sim: {line}")
+            if published is not None:
+                print(f"  bus: {published} messages published on NATS during the window")
             await gateway.stop()
         finally:
+            if bus is not None:
+                await bus.close()
             proc.terminate()
             proc.wait(timeout=10)
     work = np.asarray(tick_work) * 1e6
@@ -229,9 +241,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="aramis bench gateway", description=__doc__.splitlines()[0])
     parser.add_argument("--seconds", type=float, default=60.0, help="measured streaming time")
     parser.add_argument("--no-collision", action="store_true", help="collision checking off (for comparison)")
+    parser.add_argument("--no-bus", action="store_true", help="no NATS: nothing published (for comparison)")
     args = parser.parse_args(list(argv or []))
     # As the service's entry point does (shared.realtime); the simulated cell's process asks for its own.
     sched = enter_realtime(ServiceSettings().realtime_priority, what="the gateway's control loop (bench)")
     print(f"  scheduling: {sched.policy} priority {sched.priority} ({sched.reason})")
-    asyncio.run(_run(args.seconds, not args.no_collision))
+    asyncio.run(_run(args.seconds, not args.no_collision, not args.no_bus))
     return 0
