@@ -10,7 +10,9 @@ starts, on free ports), the gateway in this one, as the service would: one
 control task per arm every 3 ms, the whole-cell collision check on every
 setpoint that moves, the full-rate state of every arm published on NATS (an
 embedded nats-server of its own, as ``aramis up`` starts one; ``--no-bus``
-leaves it out), the simulator's MELFA controllers at 7.11 ms. All four
+leaves it out), on the event loop the service gets from uvicorn (uvloop where it
+imports; ``--loop asyncio`` for the standard one), the simulator's MELFA
+controllers at 7.11 ms. All four
 arms are enabled and homed; then a stream task per arm calls ``servo_jp``
 every 3 ms with a slow sine of a few degrees around home for ``--seconds``.
 
@@ -43,7 +45,7 @@ import gc
 import os
 import tempfile
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -204,7 +206,8 @@ async def _run(seconds: float, collision: bool, with_bus: bool) -> None:
             if steal0 is not None and steal1 is not None:
                 print(f"  steal: {1e3 * (steal1 - steal0):.0f} ms of CPU time the hypervisor took during the window")
             if faulted:
-                print(f"  faulted: {', '.join(faulted)}")
+                reasons = {name: gateway.arms[name].sm.fault for name in faulted}
+                print(f"  faulted: {', '.join(f'{name} ({why})' for name, why in reasons.items())}")
                 # what the simulated controllers said meanwhile (its log goes with the temporary directory)
                 sim_log = (Path(tmp) / "sim.log").read_text(errors="replace").splitlines()
                 for line in sim_log[-8:]:
@@ -237,14 +240,35 @@ async def _run(seconds: float, collision: bool, with_bus: bool) -> None:
     print(f"tick_lateness: p99 {np.percentile(tick, 99):.0f} us max {tick.max():.0f} us")
 
 
+def _loop_factory(choice: str) -> tuple[str, Callable[[], asyncio.AbstractEventLoop] | None]:
+    """The event loop to run the gateway on: uvicorn's ``loop="auto"`` (the service's) is uvloop where it imports."""
+    if choice != "asyncio":
+        try:
+            import uvloop
+        except ImportError:
+            if choice == "uvloop":
+                raise SystemExit("uvloop is not installed") from None
+        else:
+            return "uvloop", uvloop.new_event_loop
+    return "asyncio", None
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="aramis bench gateway", description=__doc__.splitlines()[0])
     parser.add_argument("--seconds", type=float, default=60.0, help="measured streaming time")
     parser.add_argument("--no-collision", action="store_true", help="collision checking off (for comparison)")
     parser.add_argument("--no-bus", action="store_true", help="no NATS: nothing published (for comparison)")
+    parser.add_argument(
+        "--loop",
+        choices=["auto", "uvloop", "asyncio"],
+        default="auto",
+        help="event loop: auto is uvloop where it imports, as uvicorn picks it for the service",
+    )
     args = parser.parse_args(list(argv or []))
     # As the service's entry point does (shared.realtime); the simulated cell's process asks for its own.
     sched = enter_realtime(ServiceSettings().realtime_priority, what="the gateway's control loop (bench)")
-    print(f"  scheduling: {sched.policy} priority {sched.priority} ({sched.reason})")
-    asyncio.run(_run(args.seconds, not args.no_collision, not args.no_bus))
+    loop_name, factory = _loop_factory(args.loop)
+    print(f"  scheduling: {sched.policy} priority {sched.priority} ({sched.reason}), event loop {loop_name}")
+    with asyncio.Runner(loop_factory=factory) as runner:
+        runner.run(_run(args.seconds, not args.no_collision, not args.no_bus))
     return 0

@@ -2,8 +2,8 @@
 
 "Every robot is controlled by a dedicated thread" that sends new joint angles
 every 3 ms (thesis 3.1.2, 3.5). Here the thread is an asyncio task per arm,
-:meth:`ArmRuntime.run`, ticking on absolute deadlines of the event loop's
-clock. Each tick reads the newest controller feedback from the adapter, takes
+:meth:`ArmRuntime.run`, ticking on absolute deadlines of ``time.monotonic()``
+(the adapters' clock). Each tick reads the newest controller feedback from the adapter, takes
 the next setpoint from the current *source*, passes it through the
 :class:`~services.robot_gateway.core.checks.SetpointGuard` (finite, joint
 limits, per-cycle velocity and acceleration) and, when collision checking is
@@ -392,12 +392,15 @@ class ArmRuntime:
     # -- the control task ----------------------------------------------------------------
 
     async def run(self) -> None:
-        loop = asyncio.get_running_loop()
-        deadline = loop.time()
+        # On time.monotonic(), the clock of the adapters' reply stamps, read when the tick starts: the
+        # event loop's own clock is that clock in asyncio's loop, but uvloop's (which uvicorn picks, so the
+        # service's) counts whole milliseconds and is read once per turn of the loop, which would round
+        # every lateness to a millisecond and date the later ticks of a turn to its start.
+        deadline = time.monotonic()
         while True:
             deadline += self.period
-            await asyncio.sleep(max(deadline - loop.time(), 0.0))
-            now = loop.time()
+            await asyncio.sleep(max(deadline - time.monotonic(), 0.0))
+            now = time.monotonic()
             late = now - deadline
             self._lateness[self.ticks % LATENESS_WINDOW] = late
             self.ticks += 1
@@ -411,7 +414,7 @@ class ArmRuntime:
                 self._fault(f"internal error in the control tick: {exc!r}")
 
     def tick(self, now: float) -> None:
-        """One control cycle at loop time ``now`` (see the module docstring)."""
+        """One control cycle at ``now`` (``time.monotonic()``; see the module docstring)."""
         reading = self.adapter.read(now, self.period)
         self.reading_status = reading.status
         self.reading_missed = reading.missed
@@ -688,7 +691,7 @@ class ArmRuntime:
                 if self.channel is not None:
                     await self.channel.deactivate()
                 raise
-            reading = self.adapter.read(asyncio.get_running_loop().time(), self.period)
+            reading = self.adapter.read(time.monotonic(), self.period)
             self.measured = reading.position.copy()
             self._track_measured()
             self._fault_after_stop = None
@@ -801,7 +804,7 @@ class ArmRuntime:
             self._homing = False
             self.sm.set_busy(False)
         self._stream_q = np.array(q, dtype=np.float64)
-        self._stream_stamp = asyncio.get_running_loop().time()
+        self._stream_stamp = time.monotonic()
         if instrument is not None and self.channel is not None:
             self.channel.target = np.array(instrument, dtype=np.float64)
         self._set_source(Source.STREAM)
@@ -907,9 +910,9 @@ class ArmRuntime:
 
     async def _wait_idle(self) -> None:
         """Until the source is HOLD (the stop ended), or the arm left the writing states."""
-        deadline = asyncio.get_running_loop().time() + 30.0
+        deadline = time.monotonic() + 30.0
         while self.source is not Source.HOLD and self.sm.state in _WRITING:
-            remaining = deadline - asyncio.get_running_loop().time()
+            remaining = deadline - time.monotonic()
             if remaining <= 0:
                 raise HardwareError(f"arm {self.name}: the controlled stop did not end", field="state")
             with contextlib.suppress(TimeoutError):  # asyncio.timeout keeps a cancel (wait_for may not)

@@ -360,12 +360,11 @@ class Gateway:
 
     async def _run_switches(self) -> None:
         assert self.switches is not None
-        loop = asyncio.get_running_loop()
-        deadline = loop.time()
+        deadline = time.monotonic()  # the arms' clock (ArmRuntime.run)
         while True:
             deadline += self.period
-            await asyncio.sleep(max(deadline - loop.time(), 0.0))
-            now = loop.time()
+            await asyncio.sleep(max(deadline - time.monotonic(), 0.0))
+            now = time.monotonic()
             if now - deadline > self.period:
                 deadline = now
             try:

@@ -68,7 +68,7 @@ class CanInstrumentAdapter(CanAdapter):
         self._drive: DriveStatus | None = None
         self.fault: str | None = None
         self.keepalive = KEEPALIVE
-        self._sent: Frame | None = None  # the last command frame on the bus, and when (loop time)
+        self._sent: Frame | None = None  # the last command frame on the bus, and when (the tick's time)
         self._sent_at = 0.0
         self._sent_wheels = np.full(4, np.nan)
         self.frames_sent = 0
