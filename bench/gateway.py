@@ -208,10 +208,14 @@ async def _run(seconds: float, collision: bool, with_bus: bool) -> None:
             if faulted:
                 reasons = {name: gateway.arms[name].sm.fault for name in faulted}
                 print(f"  faulted: {', '.join(f'{name} ({why})' for name, why in reasons.items())}")
-                # what the simulated controllers said meanwhile (its log goes with the temporary directory)
-                sim_log = (Path(tmp) / "sim.log").read_text(errors="replace").splitlines()
-                for line in sim_log[-8:]:
-                    print(f"  sim: {line}")
+                # what the simulated cell said meanwhile (its log goes with the temporary directory): each
+                # message once, the first ten, since a faulted arm's devices repeat theirs
+                seen: set[str] = set()
+                for line in (Path(tmp) / "sim.log").read_text(errors="replace").splitlines():
+                    message = line.split(" ", 2)[-1]
+                    if message not in seen and len(seen) < 10:
+                        seen.add(message)
+                        print(f"  sim: {line}")
             if published is not None:
                 print(f"  bus: {published} messages published on NATS during the window")
             await gateway.stop()

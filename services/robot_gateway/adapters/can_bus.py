@@ -17,13 +17,15 @@ simulator and an adapter in one process); error frames go to every node. On
 a process of seven nodes decode each frame seven times.
 
 Reading: the bus's file descriptor is watched with ``loop.add_reader`` and every
-wake-up takes up to ``DRAIN_BATCH`` (64) frames from the bus with
-``recv(timeout=0)``; a fuller socket stays readable, so the loop comes back to
-it after the callbacks that are due, the control ticks among them, instead of
-running one callback for a whole backlog (a stalled loop found ~300 force frames
-waiting, ~10 ms of decoding in one go). An interface without a file descriptor
-is read by a thread that passes frames to the loop with
-``call_soon_threadsafe``. On ``udp_multicast`` the receive buffer of the socket
+wake-up drains the bus until it is empty. Not a bounded batch per wake-up: on
+``udp_multicast`` a process also reads its own frames (~5,000 frames/s reach
+each process of the simulated cell, most of them the amplifiers'), so at 64
+frames per turn of the loop, turns longer than ~13 ms fall behind, and a
+backlog that grows delays a drive's commands towards its 100 ms watchdog.
+Draining a backlog of ~300 frames after a stall costs ~1.5 ms on the wire
+below. An
+interface without a file descriptor is read by a thread that passes frames to
+the loop with ``call_soon_threadsafe``. On ``udp_multicast`` the receive buffer of the socket
 is raised to 4 MiB: the default holds only about 256 frames, less than a burst
 of the force amplifier while the loop is busy elsewhere.
 
@@ -82,7 +84,6 @@ log = logging.getLogger("aramis.gateway.can")
 Handler = Callable[[Frame, float], None]
 
 RECEIVE_BUFFER = 4 << 20
-DRAIN_BATCH = 64  # frames per reader callback (see the module docstring)
 MAX_DATAGRAM = 4096  # python-can's udp_multicast receive size; a classic frame packs to ~150 bytes
 
 # Interfaces on which a bus receives the frames it sends, without marking them.
@@ -262,9 +263,7 @@ class _SharedBus:
 
     def _drain(self) -> None:
         bus = self.bus
-        for _ in range(DRAIN_BATCH):
-            if bus is None:
-                return
+        while bus is not None:
             try:
                 msg = bus.recv(timeout=0)
             except can.CanError as exc:
@@ -278,7 +277,7 @@ class _SharedBus:
             bus = self.bus  # a handler may have closed the last node
 
     def _drain_wire(self) -> None:
-        for _ in range(DRAIN_BATCH):
+        while True:
             wire = self.wire  # a handler may have closed the last node
             if wire is None:
                 return

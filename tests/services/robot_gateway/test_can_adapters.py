@@ -28,7 +28,6 @@ from services.robot_gateway.adapters.base import (
     SwitchInterface,
 )
 from services.robot_gateway.adapters.can_bus import (
-    DRAIN_BATCH,
     BadDatagram,
     CanNode,
     pack_datagram,
@@ -572,33 +571,5 @@ async def test_a_bad_datagram_on_the_group_is_dropped_and_the_next_frame_arrives
         assert shared is not None and shared.wire is not None and shared.wire.bad == 2
     finally:
         raw.close()
-        await node.close()
-        other.shutdown()
-
-
-async def test_a_backlog_is_read_in_batches_that_let_other_callbacks_run() -> None:
-    """The reader takes DRAIN_BATCH frames per turn of the loop: a callback made ready by the first
-    frame (a due control tick, say) runs before the rest of the backlog is decoded."""
-    config = CanBusConfig(port=free_udp_port())
-    node = CanNode(config, "listener")
-    loop = asyncio.get_running_loop()
-    seen: list[int] = []
-    at_other_callback: list[int] = []
-    total = 3 * DRAIN_BATCH + 5
-
-    def on_frame(frame: Frame, stamp: float) -> None:
-        seen.append(frame.can_id)
-        if len(seen) == 1:
-            loop.call_soon(lambda: at_other_callback.append(len(seen)))
-
-    node.subscribe(X, on_frame)
-    other = external(config)
-    try:
-        await node.open()
-        for _ in range(total):  # queued in the socket before the loop reads any (loopback delivery is synchronous)
-            put(other, X)
-        await wait_for(lambda: len(seen) == total, "the whole backlog")
-        assert at_other_callback == [DRAIN_BATCH]
-    finally:
         await node.close()
         other.shutdown()
