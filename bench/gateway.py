@@ -10,9 +10,8 @@ starts, on free ports), the gateway in this one, as the service would: one
 control task per arm every 3 ms, the whole-cell collision check on every
 setpoint that moves, the full-rate state of every arm published on NATS (an
 embedded nats-server of its own, as ``aramis up`` starts one; ``--no-bus``
-leaves it out), on the event loop the service gets from uvicorn (uvloop where it
-imports; ``--loop asyncio`` for the standard one), the simulator's MELFA
-controllers at 7.11 ms. All four
+leaves it out), on asyncio's event loop as the service (``--loop uvloop`` for
+comparison), the simulator's MELFA controllers at 7.11 ms. All four
 arms are enabled and homed; then a stream task per arm calls ``servo_jp``
 every 3 ms with a slow sine of a few degrees around home for ``--seconds``.
 
@@ -245,15 +244,13 @@ async def _run(seconds: float, collision: bool, with_bus: bool) -> None:
 
 
 def _loop_factory(choice: str) -> tuple[str, Callable[[], asyncio.AbstractEventLoop] | None]:
-    """The event loop to run the gateway on: uvicorn's ``loop="auto"`` (the service's) is uvloop where it imports."""
-    if choice != "asyncio":
+    """The event loop to run the gateway on: asyncio's (the service's) or uvloop, for comparison."""
+    if choice == "uvloop":
         try:
             import uvloop
         except ImportError:
-            if choice == "uvloop":
-                raise SystemExit("uvloop is not installed") from None
-        else:
-            return "uvloop", uvloop.new_event_loop
+            raise SystemExit("uvloop is not installed") from None
+        return "uvloop", uvloop.new_event_loop
     return "asyncio", None
 
 
@@ -264,9 +261,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--no-bus", action="store_true", help="no NATS: nothing published (for comparison)")
     parser.add_argument(
         "--loop",
-        choices=["auto", "uvloop", "asyncio"],
-        default="auto",
-        help="event loop: auto is uvloop where it imports, as uvicorn picks it for the service",
+        choices=["asyncio", "uvloop"],
+        default="asyncio",
+        help="event loop: asyncio's, the one the service runs on (services.robot_gateway.main), or uvloop",
     )
     args = parser.parse_args(list(argv or []))
     # As the service's entry point does (shared.realtime); the simulated cell's process asks for its own.

@@ -393,9 +393,9 @@ class ArmRuntime:
 
     async def run(self) -> None:
         # On time.monotonic(), the clock of the adapters' reply stamps, read when the tick starts: the
-        # event loop's own clock is that clock in asyncio's loop, but uvloop's (which uvicorn picks, so the
-        # service's) counts whole milliseconds and is read once per turn of the loop, which would round
-        # every lateness to a millisecond and date the later ticks of a turn to its start.
+        # event loop's own clock is that clock in asyncio's loop (the service's), but uvloop's counts whole
+        # milliseconds and is read once per turn of the loop, which would round every lateness to a
+        # millisecond and date the later ticks of a turn to its start, for an app run under uvloop.
         deadline = time.monotonic()
         while True:
             deadline += self.period

@@ -74,4 +74,9 @@ def main() -> None:
         host=settings.robot_gateway_host,
         port=settings.robot_gateway_port,
         log_level=settings.log_level.lower(),
+        # asyncio's loop, not uvloop (uvicorn's "auto" where it is installed): libuv's timers count whole
+        # milliseconds from a clock read once per turn of the loop, so 3 ms ticks fire up to a millisecond
+        # off and bunch. `aramis bench gateway --loop uvloop` against the default, 30 s each, alternated on
+        # the development machine: missed cycles 608 / faulted / faulted against 28 / 17 (faulted) / 30.
+        loop="asyncio",
     )

@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from shared.cell import arm_kinematics, builtin_cells, load_cell, parse_cell
+from shared.cell import CanBusConfig, arm_kinematics, builtin_cells, load_cell, parse_cell
 from shared.errors import ConfigError, NotFound
 from shared.kinematics.chain import (
     arm_joints_from_instrument_pose,
@@ -156,5 +156,8 @@ def test_can_bus_settings_reach_python_can() -> None:
     # The built-in cells run on the multicast bus that crosses processes without a kernel module.
     aramis = load_cell("aramis")
     assert aramis.can.bus_kwargs()["interface"] == "udp_multicast"
+    # ... whose frames stay on this machine unless the options say otherwise
+    assert aramis.can.bus_kwargs()["hop_limit"] == 0
+    assert CanBusConfig(options={"hop_limit": 1}).bus_kwargs()["hop_limit"] == 1
     nodes = [a.instrument.drive_node for a in aramis.arms if a.instrument and a.instrument.drive_node]
     assert nodes == [1, 2, 3]

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import asyncio
 import math
+import os
 import socket
 import time
 import uuid
@@ -573,3 +574,27 @@ async def test_a_bad_datagram_on_the_group_is_dropped_and_the_next_frame_arrives
         raw.close()
         await node.close()
         other.shutdown()
+
+
+async def test_the_simulated_cells_frames_stay_on_this_machine() -> None:
+    """The multicast TTL of the udp_multicast bus is 0 (shared.cell.CanBusConfig): the kernel loops the
+    frames back to this machine's sockets and sends none out of a network interface."""
+    config = CanBusConfig(port=free_udp_port())
+    sender, listener = CanNode(config, "sender"), CanNode(config, "listener")
+    ear = Ear(listener, X)
+    try:
+        await sender.open()
+        await listener.open()
+        bus = sender.bus
+        assert bus is not None
+        probe = socket.socket(fileno=os.dup(bus.fileno()))
+        try:
+            assert probe.getsockopt(socket.IPPROTO_IP, socket.IP_MULTICAST_TTL) == 0
+            assert probe.getsockopt(socket.IPPROTO_IP, socket.IP_MULTICAST_LOOP) == 1
+        finally:
+            probe.close()
+        sender.send(Frame(X, b"\x01"))
+        await wait_for(lambda: ear.ids == [X], "the frame on this machine")
+    finally:
+        await sender.close()
+        await listener.close()
