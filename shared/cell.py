@@ -143,6 +143,14 @@ class CanBusConfig(_Model):
     machine without a kernel module: every node is a member of one IPv4 multicast
     group on the loopback host, and every frame reaches every other node, as on a
     real bus.
+
+    On ``udp_multicast`` the frames stay on this machine: ``hop_limit`` (the
+    multicast TTL) is 0 unless ``options`` set it. python-can's default of 1 sends
+    every frame out of the interface of the default route as well; on the
+    development machine that put the simulated cell's ~5,000 frames/s on the
+    virtual network card (5,000 more transmitted packets per 5,000 frames sent,
+    and a send that took 6-7 us instead of 2.5-3 us, measured there). A cell whose
+    simulators run on another machine sets ``options: {hop_limit: 1}``.
     """
 
     interface: str = "udp_multicast"
@@ -156,6 +164,7 @@ class CanBusConfig(_Model):
         kwargs: dict[str, Any] = {"interface": self.interface, "channel": self.channel}
         if self.interface == "udp_multicast":
             kwargs["port"] = self.port
+            kwargs["hop_limit"] = 0  # this machine only (see the class docstring); options may override
         else:
             kwargs["bitrate"] = self.bitrate
         kwargs.update(self.options)
