@@ -86,8 +86,12 @@ async def test_stream_a_ramp_and_the_feedback_follows(sim: MelfaController, adap
         adapter.read(0.0, CYCLE)
 
     def settled() -> bool:
+        # The feedback and the simulated joint both at the target: the servo's braking may carry the
+        # joint past it for a cycle (services.device_sim.servo), so the feedback alone being close could
+        # be a sample taken while the joint passed through.
         r = adapter.read(0.0, CYCLE)
-        return r.status is Status.OK and abs(r.position[0] - target[0]) < 1e-5
+        close = abs(r.position[0] - target[0]) < 1e-6
+        return r.status is Status.OK and close and abs(sim.q[0] - target[0]) < 1e-6
 
     await stream(adapter, target, settled)
     r = adapter.read(0.0, CYCLE)
