@@ -76,7 +76,8 @@ def main() -> None:
         log_level=settings.log_level.lower(),
         # asyncio's loop, not uvloop (uvicorn's "auto" where it is installed): libuv's timers count whole
         # milliseconds from a clock read once per turn of the loop, so 3 ms ticks fire up to a millisecond
-        # off and bunch. `aramis bench gateway --loop uvloop` against the default, 30 s each, alternated on
-        # the development machine: missed cycles 608 / faulted / faulted against 28 / 17 (faulted) / 30.
+        # off. `aramis bench gateway --loop uvloop` against the default, 30 s each, alternated on the
+        # development machine: while it was loaded, missed cycles 608 / faulted / faulted against 28 / 17
+        # (faulted) / 30; while it was quiet, 1 / 13 / 8 / 0 against 2 / 1 / 12 / 11, no difference.
         loop="asyncio",
     )
