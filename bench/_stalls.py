@@ -8,13 +8,16 @@ CPU (the kernel's run time in ``schedstat`` is brought up to date only at a swit
 to 4 ms late for a thread reading its own; ``CLOCK_THREAD_CPUTIME_ID`` is exact). Over a gap:
 
 * ``ran``: the loop's thread executing (Python code, the kernel on its behalf), which on this kernel
-  (``CONFIG_PARAVIRT_TIME_ACCOUNTING``) excludes the time the hypervisor took the CPU away from it;
+  (``CONFIG_PARAVIRT_TIME_ACCOUNTING``) excludes the time the hypervisor took the CPU away from it, and
+  (no ``CONFIG_IRQ_TIME_ACCOUNTING``) includes the softirq work, the loopback network's among it, that the
+  kernel did while the thread was the one running;
 * ``waited``: runnable while other tasks of this machine had the CPUs, what real-time scheduling removes;
 * ``neither``: the rest, asleep although a tick was due, or descheduled by the hypervisor (steal). Up to
   one control period of each gap is the loop's ordinary wait for its next deadline.
 
-A sample costs about a microsecond with ``os.pread`` on a kept descriptor. Where it cannot be read
-(not Linux), the samples are ``None`` and the report says so.
+A sample costs about a microsecond with ``os.pread`` on a kept descriptor. Where the file cannot be read
+(not Linux), the samples carry NaN and ``ThreadClock.available`` is False (the bench then prints no
+``stalls`` line).
 """
 
 from __future__ import annotations

@@ -23,11 +23,11 @@ each process of the simulated cell, most of them the amplifiers'), so at 64
 frames per turn of the loop, turns longer than ~13 ms fall behind, and a
 backlog that grows delays a drive's commands towards its 100 ms watchdog.
 Draining a backlog of ~300 frames after a stall costs ~1.5 ms on the wire
-below. An
-interface without a file descriptor is read by a thread that passes frames to
-the loop with ``call_soon_threadsafe``. On ``udp_multicast`` the receive buffer of the socket
-is raised to 4 MiB: the default holds only about 256 frames, less than a burst
-of the force amplifier while the loop is busy elsewhere.
+below. An interface without a file descriptor is read by a thread that passes
+frames to the loop with ``call_soon_threadsafe``. On ``udp_multicast`` the
+receive buffer of the socket is raised to 4 MiB: the default holds only about
+256 frames, less than a burst of the force amplifier while the loop is busy
+elsewhere.
 
 ``udp_multicast`` datagrams are read and written by :class:`_UdpMulticastWire`
 on the bus's own socket, in python-can's format (a msgpack map of the message's
