@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import asyncio
 import functools
+from collections.abc import Mapping
 from typing import Annotated, Any
 
 from fastapi import APIRouter, Depends, Request
@@ -108,19 +109,26 @@ def _body(row: Demonstration, prims: list[Primitive]) -> dict[str, Any]:
     return out
 
 
-async def _store_accepted(
-    session: AsyncSession, body: DemonstrationCreate, task: Task, result: PipelineResult, streams: dict[str, str]
-) -> tuple[Demonstration, list[Primitive]]:
-    detail = {"events": [event_to_json(e) for e in result.events], "offsets": dict(result.offsets)}
-    row = await demos.create_demonstration(
+async def _create_row(
+    session: AsyncSession, body: DemonstrationCreate, status: str, detail: Mapping[str, Any]
+) -> Demonstration:
+    """The demonstration's row for the span ``body`` names, accepted or rejected."""
+    return await demos.create_demonstration(
         session,
         task_id=body.task_id,
         dataset_id=body.dataset_id,
         t_start=body.t_start,
         t_end=body.t_end,
-        status=demos.ACCEPTED,
+        status=status,
         detail=detail,
     )
+
+
+async def _store_accepted(
+    session: AsyncSession, body: DemonstrationCreate, task: Task, result: PipelineResult, streams: dict[str, str]
+) -> tuple[Demonstration, list[Primitive]]:
+    detail = {"events": [event_to_json(e) for e in result.events], "offsets": dict(result.offsets)}
+    row = await _create_row(session, body, demos.ACCEPTED, detail)
     track_index = {tr.manipulator: k for k, tr in enumerate(task.tracks)}
     feats = features_to_json(result.features)
     items = []
@@ -167,15 +175,7 @@ async def submit_demonstration(
     try:
         result = await asyncio.to_thread(run_pipeline, task, cut, offsets=offsets)
     except DemonstrationRejected as exc:
-        row = await demos.create_demonstration(
-            session,
-            task_id=body.task_id,
-            dataset_id=body.dataset_id,
-            t_start=body.t_start,
-            t_end=body.t_end,
-            status=demos.REJECTED,
-            detail=finite_json(exc.to_dict()),
-        )
+        row = await _create_row(session, body, demos.REJECTED, finite_json(exc.to_dict()))
         return JSONResponse(
             status_code=exc.status_code, content=finite_json({**exc.to_dict(), "demonstration_id": row.id})
         )
