@@ -180,9 +180,11 @@ async def test_the_gateway_starts_and_stops_recording_over_nats(service: Service
     assert not again.ok and "running" in (again.error or "")
     messages = list(feed.cell_messages(0.2, feed=feed.CellFeed(arms=("arm1",), masters=())))
     before = status.dataset_id
+    # The stream stores what the server received a moment later, so the count
+    # to wait for comes from before the publish, not from the stream after it.
+    last_seq = (await bus.js.stream_info(topics.RECORDING_STREAM)).state.last_seq
     await feed.publish(bus, messages)
-    info = await bus.js.stream_info(topics.RECORDING_STREAM)
-    await _stream_holds(service, info.state.last_seq)
+    await _stream_holds(service, last_seq + len(messages))
     stopped = await bus.request_model(topics.RECORDING_STOP, RecordingStop(wait=10), RecordingStatus, 15)
     assert stopped.ok and not stopped.recording and stopped.dataset_id == before
     assert stopped.samples == sum(len(m.stamps) for m in messages)
