@@ -110,4 +110,49 @@ def gaps(samples: Iterable[tuple[float, float, float]], threshold: float) -> Gap
     return Gaps(count, total, ran, waited, longest)
 
 
-__all__ = ["Gaps", "ThreadClock", "gaps"]
+@dataclass(frozen=True)
+class CpuTimes:
+    """CPU time of the whole machine and of one process with its children, s (all cores; Linux ``/proc``).
+
+    The difference of two tells who else had the CPUs over a window: a process of the machine that the
+    bench did not start (``others``) takes a CPU from the loop as the bench's own processes do.
+    """
+
+    busy: float  # user, nice, system, irq and softirq time of every CPU
+    steal: float  # the time the hypervisor gave a CPU of this machine to someone else while it wanted it
+    ours: float  # user and system time of the process and its direct children (a simulated cell, nats-server)
+
+    def __sub__(self, other: CpuTimes) -> CpuTimes:
+        return CpuTimes(self.busy - other.busy, self.steal - other.steal, self.ours - other.ours)
+
+    @property
+    def others(self) -> float:
+        return self.busy - self.ours
+
+
+def cpu_times(pid: int | None = None) -> CpuTimes | None:
+    """Now, for ``pid`` (this process by default) and its direct children; None where ``/proc`` has no answer."""
+    root = os.getpid() if pid is None else pid
+    tick = os.sysconf("SC_CLK_TCK")
+    try:
+        with open("/proc/stat") as f:
+            cpu = [int(v) for v in f.readline().split()[1:9]]
+        ours = 0
+        for entry in os.scandir("/proc"):
+            if not entry.name.isdigit():
+                continue
+            try:
+                with open(f"/proc/{entry.name}/stat") as f:
+                    text = f.read()
+            except OSError:  # gone meanwhile
+                continue
+            fields = text[text.rindex(")") + 2 :].split()  # the name in parentheses may hold spaces
+            if int(entry.name) == root or int(fields[1]) == root:
+                ours += int(fields[11]) + int(fields[12])  # utime, stime
+    except (OSError, ValueError, IndexError):
+        return None
+    user, nice, system, _idle, _iowait, irq, softirq, steal = cpu
+    return CpuTimes((user + nice + system + irq + softirq) / tick, steal / tick, ours / tick)
+
+
+__all__ = ["CpuTimes", "Gaps", "ThreadClock", "cpu_times", "gaps"]

@@ -29,7 +29,9 @@ Lines of its own before those: per arm (with ``write gaps>cycle``, the times
 its adapter wrote nothing for longer than a controller cycle: only such a gap
 can cost the controller a fresh MOVE), ``stalls`` (those gaps of every arm, in
 all, split by :mod:`bench._stalls` into the time the loop's thread ran, waited
-for a CPU, or neither), ``steal`` (/proc/stat), and ``tick_work`` (the time one
+for a CPU, or neither), ``steal`` (/proc/stat), ``others`` (the CPU time the
+processes of the machine that the bench did not start used meanwhile: they take
+a CPU from the loop as the bench's own do), and ``tick_work`` (the time one
 arm's tick takes, checks and kinematics included) and ``collision_check`` (each
 whole-cell check, at the ticks and in the ``servo_jp`` calls), both over the
 warm-up and the window.
@@ -50,7 +52,7 @@ from typing import Any
 
 import numpy as np
 
-from bench._stalls import Gaps, ThreadClock, gaps
+from bench._stalls import Gaps, ThreadClock, cpu_times, gaps
 from bench.sim import _controller_counts, _get, _start_sim
 from services.robot_gateway.arm import ArmRuntime
 from services.robot_gateway.gateway import Gateway
@@ -67,13 +69,11 @@ WARMUP = 1.0
 Sample = tuple[float, float, float]
 
 
-def _steal_s() -> float | None:
-    """CPU time (s, all cores) the hypervisor gave to others while this machine wanted it (/proc/stat)."""
+def _nice(pid: int) -> str:
     try:
-        fields = Path("/proc/stat").read_text().split("\n", 1)[0].split()
-        return int(fields[8]) / os.sysconf("SC_CLK_TCK")
-    except (OSError, IndexError, ValueError):
-        return None
+        return str(os.getpriority(os.PRIO_PROCESS, pid))
+    except OSError:
+        return "?"
 
 
 def _timed(obj: Any, name: str, into: list[float]) -> None:
@@ -172,12 +172,12 @@ async def _run(seconds: float, collision: bool, with_bus: bool) -> None:
             ]
             await asyncio.sleep(WARMUP)
             before = await asyncio.to_thread(_controller_counts, url)
-            steal0 = _steal_s()
+            cpu0 = cpu_times()
             published0 = bus.nc.stats["out_msgs"] if bus is not None else 0
             ticks0 = {rt.name: rt.ticks for rt in arms}
             t_window = time.perf_counter()
             rejected = await asyncio.gather(*tasks)
-            steal1 = _steal_s()
+            cpu1 = cpu_times()
             published = (bus.nc.stats["out_msgs"] - published0) if bus is not None else None
             after = await asyncio.to_thread(_controller_counts, url)
             faulted = [rt.name for rt in arms if rt.sm.state is OperatingState.FAULT]
@@ -202,8 +202,14 @@ async def _run(seconds: float, collision: bool, with_bus: bool) -> None:
             if clock.available:
                 print(f"  stalls: one arm's writes: {sum(arm_gaps.values(), Gaps.NONE).describe(CYCLE)}")
             clock.close()
-            if steal0 is not None and steal1 is not None:
-                print(f"  steal: {1e3 * (steal1 - steal0):.0f} ms of CPU time the hypervisor took during the window")
+            if cpu0 is not None and cpu1 is not None:
+                cpu = cpu1 - cpu0
+                print(f"  steal: {1e3 * cpu.steal:.0f} ms of CPU time the hypervisor took during the window")
+                print(
+                    f"  others: {1e3 * cpu.others:.0f} ms of CPU time used by other processes of this machine during "
+                    f"the window (this one and its children, the simulated cell at nice {_nice(proc.pid)}: "
+                    f"{1e3 * cpu.ours:.0f} ms)"
+                )
             if faulted:
                 reasons = {name: gateway.arms[name].sm.fault for name in faulted}
                 print(f"  faulted: {', '.join(f'{name} ({why})' for name, why in reasons.items())}")

@@ -21,10 +21,15 @@ scheduler is what delays a cycle.
   process runs on with ordinary scheduling and a warning says so and how to allow it; a control loop is
   not refused for it, it is only less punctual.
 
-Off by default (0). On the 2-core virtual machine this project is developed on, the residual missed
-controller cycles come from the hypervisor taking both cores at once (steal time), which no guest
-scheduling can prevent: ``aramis bench gateway`` showed no gain from real-time scheduling there, and
-real-time throttling turned a spin into a 60 ms stop of every arm. Measure before switching it on.
+Off by default (0). On the 2-core virtual machine this project is developed on, ``aramis bench gateway``
+showed no clear gain from real-time scheduling, and real-time throttling turned a spin into a 60 ms stop
+of every arm. Measure before switching it on.
+
+What helps without privilege is the other direction, :func:`yield_cpu`: the simulated cell, which stands in
+for controllers with CPUs of their own, lowers its own priority (``ARAMIS_DEVICE_SIM_NICE``, 10 by
+default), so that the gateway's loop waits less for a CPU. A process of the machine outside the project
+still competes at the ordinary priority (on the development machine, a RabbitMQ server that starts an
+Erlang VM every minute to check its port mapper took both cores for about 0.2 s each time).
 """
 
 from __future__ import annotations
@@ -36,6 +41,7 @@ from dataclasses import dataclass
 log = logging.getLogger(__name__)
 
 MAX_PRIORITY = 99  # Linux SCHED_FIFO range 1..99
+MAX_NICE = 19  # the lowest priority of ordinary scheduling
 
 
 @dataclass(frozen=True)
@@ -91,4 +97,38 @@ def enter_realtime(priority: int, *, what: str) -> SchedulingResult:
     return SchedulingResult("fifo", priority, "granted")
 
 
-__all__ = ["MAX_PRIORITY", "SchedulingResult", "current_policy", "enter_realtime"]
+def current_nice() -> int:
+    """The calling thread's nice value (Linux keeps one per thread); 0 where the platform has none."""
+    if not hasattr(os, "getpriority"):
+        return 0
+    return os.getpriority(os.PRIO_PROCESS, 0)
+
+
+def yield_cpu(nice: int, *, what: str) -> int:
+    """Lower the calling thread's priority to ``nice`` (0-19) unless it is already that low; the nice in effect.
+
+    Every thread the caller starts afterwards inherits it. For a process that stands in for hardware with
+    CPUs of its own (the simulated cell): on a machine it shares with the robot gateway, it should not
+    take a CPU from a control tick that is due. Lowering one's own priority needs no privilege. 0 asks
+    nothing; a platform without ``setpriority`` keeps its priority, and the result says 0.
+    """
+    if not 0 <= nice <= MAX_NICE:
+        raise ValueError(f"nice must be within 0..{MAX_NICE}, got {nice}")
+    if not hasattr(os, "setpriority"):
+        return 0
+    now = current_nice()
+    if nice > now:
+        os.setpriority(os.PRIO_PROCESS, 0, nice)  # on Linux, who 0 of PRIO_PROCESS is the calling thread
+        log.info("%s runs at nice %d", what, nice)
+    return current_nice()
+
+
+__all__ = [
+    "MAX_NICE",
+    "MAX_PRIORITY",
+    "SchedulingResult",
+    "current_nice",
+    "current_policy",
+    "enter_realtime",
+    "yield_cpu",
+]

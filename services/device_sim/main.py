@@ -19,7 +19,7 @@ from services.http import install_error_handlers
 from shared.bus import open_bus
 from shared.cell import load_cell
 from shared.health import publish_heartbeats
-from shared.realtime import enter_realtime
+from shared.realtime import enter_realtime, yield_cpu
 
 SERVICE = "device_sim"
 log = logging.getLogger(__name__)
@@ -70,6 +70,10 @@ def main() -> None:
     # The process's own thread runs the event loop and with it every control cycle; only the
     # service's entry point asks for it (an app served inside another process, a test, does not).
     enter_realtime(settings.realtime_priority, what="the simulated cell's controller loop")
+    # Before any thread starts, so that all of them run below the gateway's control loop (see
+    # DeviceSimSettings.device_sim_nice); the controllers judge the gateway's cycles by the kernel's
+    # receive times, so a simulated controller that runs late does not count a fresh MOVE as missed.
+    yield_cpu(settings.device_sim_nice, what="the simulated cell")
     uvicorn.run(
         create_app(settings),
         host=settings.device_sim_host,

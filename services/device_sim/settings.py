@@ -24,6 +24,11 @@ class DeviceSimSettings(ServiceSettings):
     device_sim_world_rate: float = Field(
         default=100.0, gt=0, le=2000, description="world-model updates per second; the amplifiers hold the newest"
     )
+    # The simulated cell stands in for controllers with CPUs of their own; on the gateway's machine it
+    # runs below the gateway's control loop (shared.realtime.yield_cpu), which otherwise waits for a CPU.
+    device_sim_nice: int = Field(
+        default=10, ge=0, le=19, description="nice value of the simulated cell's process (0 = the default priority)"
+    )
     device_sim_seed: int = Field(default=0, description="seed of the sensor noise")
     device_sim_ephemeral: bool = Field(
         default=False, description="bind free ports and a private CAN bus; GET /api/cell tells which (tests, benches)"

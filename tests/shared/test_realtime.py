@@ -8,10 +8,15 @@ import logging
 import os
 import subprocess
 import sys
+import threading
+from collections.abc import Callable
+from typing import TypeVar
 
 import pytest
 
 from shared import realtime
+
+T = TypeVar("T")
 
 pytestmark = pytest.mark.skipif(not hasattr(os, "sched_setscheduler"), reason="no POSIX scheduling here")
 
@@ -83,3 +88,36 @@ def test_a_refusal_is_a_warning_not_an_error(monkeypatch: pytest.MonkeyPatch, ca
     assert "Operation not permitted" in result.reason and "ulimit -r 20" in result.reason
     assert "the test loop runs with ordinary scheduling" in caplog.text
     assert blas == []  # nothing else changes when it is refused
+
+
+def _in_thread(fn: Callable[[], T]) -> T:
+    """``fn()`` run in a thread of its own: a nice value, once raised, stays with its thread."""
+    out: list[T] = []
+    t = threading.Thread(target=lambda: out.append(fn()))
+    t.start()
+    t.join()
+    return out[0]
+
+
+def test_yield_cpu_lowers_the_calling_thread_and_the_threads_it_starts_not_the_others() -> None:
+    main_before = realtime.current_nice()
+
+    def run() -> tuple[int, int, int, int, int]:
+        start = realtime.current_nice()
+        target = min(start + 3, realtime.MAX_NICE)
+        got = realtime.yield_cpu(target, what="a test thread")
+        inherited = _in_thread(realtime.current_nice)
+        # a higher priority is never asked for: lowering the nice again changes nothing
+        kept = realtime.yield_cpu(0, what="a test thread"), realtime.yield_cpu(max(target - 1, 0), what="t")
+        return target, got, inherited, kept[0], kept[1]
+
+    target, got, inherited, kept_zero, kept_lower = _in_thread(run)
+    assert got == target and inherited == target
+    assert kept_zero == target and kept_lower == target
+    assert realtime.current_nice() == main_before  # the test's own thread runs on as it was
+
+
+@pytest.mark.parametrize("nice", [-1, 20])
+def test_a_nice_out_of_range_is_refused(nice: int) -> None:
+    with pytest.raises(ValueError, match="nice"):
+        realtime.yield_cpu(nice, what="test loop")
