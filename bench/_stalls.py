@@ -112,22 +112,26 @@ def gaps(samples: Iterable[tuple[float, float, float]], threshold: float) -> Gap
 
 @dataclass(frozen=True)
 class CpuTimes:
-    """CPU time of the whole machine and of one process with its children, s (all cores; Linux ``/proc``).
+    """CPU time of every process of the machine and of one process with its children, s (Linux ``/proc``).
 
     The difference of two tells who else had the CPUs over a window: a process of the machine that the
-    bench did not start (``others``) takes a CPU from the loop as the bench's own processes do.
+    bench did not start (``others``) takes a CPU from the loop as the bench's own processes do. The sums
+    come from each task's own accounting, not from ``/proc/stat``, whose tick samples came out short by
+    about a tenth of a core under this bench; a process that ends in the window counts through its
+    parent's children's times once the parent has reaped it.
     """
 
-    busy: float  # user, nice, system, irq and softirq time of every CPU
+    every: float  # user and system time of every process, with that of the children it has reaped
+    ours: float  # user and system time of the process, its direct children (a simulated cell, nats-server) and
+    # the children it has reaped
     steal: float  # the time the hypervisor gave a CPU of this machine to someone else while it wanted it
-    ours: float  # user and system time of the process and its direct children (a simulated cell, nats-server)
 
     def __sub__(self, other: CpuTimes) -> CpuTimes:
-        return CpuTimes(self.busy - other.busy, self.steal - other.steal, self.ours - other.ours)
+        return CpuTimes(self.every - other.every, self.ours - other.ours, self.steal - other.steal)
 
     @property
     def others(self) -> float:
-        return self.busy - self.ours
+        return self.every - self.ours
 
 
 def cpu_times(pid: int | None = None) -> CpuTimes | None:
@@ -136,8 +140,8 @@ def cpu_times(pid: int | None = None) -> CpuTimes | None:
     tick = os.sysconf("SC_CLK_TCK")
     try:
         with open("/proc/stat") as f:
-            cpu = [int(v) for v in f.readline().split()[1:9]]
-        ours = 0
+            steal = int(f.readline().split()[8])
+        every = ours = 0
         for entry in os.scandir("/proc"):
             if not entry.name.isdigit():
                 continue
@@ -147,12 +151,16 @@ def cpu_times(pid: int | None = None) -> CpuTimes | None:
             except OSError:  # gone meanwhile
                 continue
             fields = text[text.rindex(")") + 2 :].split()  # the name in parentheses may hold spaces
-            if int(entry.name) == root or int(fields[1]) == root:
-                ours += int(fields[11]) + int(fields[12])  # utime, stime
+            own = int(fields[11]) + int(fields[12])  # utime, stime
+            reaped = int(fields[13]) + int(fields[14])  # cutime, cstime
+            every += own + reaped
+            if int(entry.name) == root:
+                ours += own + reaped
+            elif int(fields[1]) == root:
+                ours += own
     except (OSError, ValueError, IndexError):
         return None
-    user, nice, system, _idle, _iowait, irq, softirq, steal = cpu
-    return CpuTimes((user + nice + system + irq + softirq) / tick, steal / tick, ours / tick)
+    return CpuTimes(every / tick, ours / tick, steal / tick)
 
 
 __all__ = ["CpuTimes", "Gaps", "ThreadClock", "cpu_times", "gaps"]
