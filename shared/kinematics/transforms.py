@@ -59,6 +59,33 @@ def as_transform(T: ArrayLike, name: str = "T", *, tol: float = ORTHONORMAL_TOL)
     return A
 
 
+def pose_from_transform(
+    T: ArrayLike, name: str = "T", *, tol: float = ORTHONORMAL_TOL
+) -> tuple[list[float], list[float]]:
+    """Position ``(x, y, z)`` and unit quaternion ``(w, x, y, z)`` of one homogeneous transform.
+
+    :func:`as_transform`'s checks, then the translation and :func:`quaternion_from_matrix` of the rotation
+    part, as Python floats. A (4, 4) float64 array, every published pose, is checked and converted on
+    Python floats, with the same results bit for bit (tested) at a fraction of the cost of NumPy's calls
+    on sixteen numbers; anything else, and a matrix that fails a check (for the error's exact words), goes
+    through :func:`as_transform`.
+    """
+    if isinstance(T, np.ndarray) and T.shape == (4, 4) and T.dtype == np.float64:
+        rows = T.tolist()
+        r0, r1, r2, r3 = rows
+        finite = all(map(math.isfinite, r0 + r1 + r2 + r3))
+        worst, det = _rotation_error_and_det_of_columns(
+            [[r0[0], r1[0], r2[0]], [r0[1], r1[1], r2[1]], [r0[2], r1[2], r2[2]]]
+        )
+        last = max(abs(r3[0]), abs(r3[1]), abs(r3[2]), abs(r3[3] - 1.0))
+        if finite and last <= tol and worst <= tol and det >= 0.0:
+            return [r0[3], r1[3], r2[3]], _quaternion_from_rows(rows)
+    A = as_transform(T, name, tol=tol)
+    if A.shape != (4, 4):
+        raise InvalidPose(f"Expected {name} with shape (4, 4), got {A.shape}", field=name)
+    return A[:3, 3].tolist(), _quaternion_from_rows(A[:3, :3].tolist())
+
+
 def as_rotation(R: ArrayLike, name: str = "R", *, tol: float = ORTHONORMAL_TOL) -> FloatArray:
     """Validate a rotation matrix (or batch) and return it as float64."""
     A = as_real(R, name, "(..., 3, 3)", error=InvalidPose)
@@ -107,7 +134,11 @@ def _check_rotation(R: FloatArray, name: str, tol: float) -> None:
 
 def _rotation_error_and_det(R: FloatArray) -> tuple[float, float]:
     """``max |R^T R - I|`` and ``det R`` of one 3x3 matrix."""
-    cols = R.T.tolist()
+    return _rotation_error_and_det_of_columns(R.T.tolist())
+
+
+def _rotation_error_and_det_of_columns(cols: list[list[float]]) -> tuple[float, float]:
+    """:func:`_rotation_error_and_det` of the matrix whose columns are ``cols`` (Python floats)."""
     worst = 0.0
     for i in range(3):
         a = cols[i]
@@ -416,7 +447,12 @@ def quaternion_from_matrix(R: ArrayLike) -> FloatArray:
 
 
 def _quaternion_from_one(R: FloatArray) -> FloatArray:
-    (m00, m01, m02), (m10, m11, m12), (m20, m21, m22) = R.tolist()
+    return np.array(_quaternion_from_rows(R.tolist()))
+
+
+def _quaternion_from_rows(rows: list[list[float]]) -> list[float]:
+    """:func:`quaternion_from_matrix` of one matrix given by its rows (Python floats), as a list."""
+    (m00, m01, m02), (m10, m11, m12), (m20, m21, m22) = rows[0][:3], rows[1][:3], rows[2][:3]
     tr = m00 + m11 + m22
     # the batch path's argmax over (tr, m00, m11, m22): the first of equal maxima, the first NaN
     pick, best = 0, tr
@@ -434,9 +470,9 @@ def _quaternion_from_one(R: FloatArray) -> FloatArray:
     else:
         c = (m10 - m01, m02 + m20, m12 + m21, 1 - m00 - m11 + m22)
     n = math.sqrt(c[0] * c[0] + c[1] * c[1] + c[2] * c[2] + c[3] * c[3])
-    q = np.array([c[0] / n, c[1] / n, c[2] / n, c[3] / n])
+    q = [c[0] / n, c[1] / n, c[2] / n, c[3] / n]
     if q[0] < 0:
-        q = -q
+        q = [-q[0], -q[1], -q[2], -q[3]]
     return q
 
 

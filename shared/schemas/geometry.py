@@ -10,9 +10,8 @@ from pydantic import AfterValidator, BaseModel, ConfigDict, Field, model_validat
 
 from shared.kinematics.transforms import (
     FloatArray,
-    as_transform,
     matrix_from_quaternion,
-    quaternion_from_matrix,
+    pose_from_transform,
     transform_from,
 )
 
@@ -54,9 +53,8 @@ class Pose(BaseModel):
     @classmethod
     def from_matrix(cls, T: FloatArray, *, frame: str, child: str = "") -> Pose:
         """From a 4x4 homogeneous transform ``T_frame_child``."""
-        A = as_transform(T, "T")
-        q = quaternion_from_matrix(A[:3, :3])
-        return cls(frame=frame, child=child, position=A[:3, 3].tolist(), orientation=q.tolist())
+        position, orientation = pose_from_transform(T, "T")
+        return cls(frame=frame, child=child, position=position, orientation=orientation)
 
     def to_matrix(self) -> FloatArray:
         """The 4x4 homogeneous transform ``T_frame_child``."""

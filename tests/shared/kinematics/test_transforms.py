@@ -737,6 +737,60 @@ def test_the_single_matrix_quaternion_equals_the_batch_bit_for_bit() -> None:
         np.testing.assert_array_equal(tf.quaternion_from_matrix(Ri), qi)
 
 
+def test_pose_from_transform_equals_the_checked_batch_path_bit_for_bit() -> None:
+    """The published pose's position and quaternion (Python floats) are as_transform's translation and the
+    batch quaternion of its rotation, for random transforms, half turns, and inputs that are no float64
+    array (a list, integers), which take the general path."""
+    rng = np.random.default_rng(84)
+    R = list(random_rotations(rng, 2000))
+    for axis in np.eye(3):
+        R.append(rodrigues(axis, np.pi))
+    T = [tf.transform_from(Ri, rng.normal(scale=0.5, size=3)) for Ri in R]
+    batch = tf.quaternion_from_matrix(np.array(R))
+    for Ti, qi in zip(T, batch, strict=True):
+        position, orientation = tf.pose_from_transform(Ti)
+        assert all(type(v) is float for v in position + orientation)
+        np.testing.assert_array_equal(position, tf.as_transform(Ti)[:3, 3])
+        np.testing.assert_array_equal(orientation, qi)
+    assert tf.pose_from_transform(np.eye(4, dtype=int)) == ([0.0, 0.0, 0.0], [1.0, 0.0, 0.0, 0.0])
+    assert tf.pose_from_transform(T[0].tolist()) == tf.pose_from_transform(T[0])
+
+
+def _bad_transforms() -> list[tuple[str, Array]]:
+    good = tf.transform_from(rodrigues(np.array([0.0, 0.0, 1.0]), 0.3), np.array([0.1, 0.2, 0.3]))
+    cases = []
+    for i, j, value, what in [
+        (0, 3, np.nan, "NaN"),
+        (2, 1, np.inf, "infinite"),
+        (3, 0, 1e-3, "last row"),
+        (3, 3, 0.5, "last row"),
+        (0, 0, 1.01, "not orthonormal"),
+    ]:
+        T = good.copy()
+        T[i, j] = value
+        cases.append((what, T))
+    reflection = good.copy()
+    reflection[:3, 2] *= -1.0
+    cases.append(("reflection", reflection))
+    return cases
+
+
+@pytest.mark.parametrize(("what", "T"), _bad_transforms(), ids=[w for w, _ in _bad_transforms()])
+def test_pose_from_transform_refuses_what_as_transform_refuses_with_its_words(what: str, T: Array) -> None:
+    with pytest.raises(InvalidPose) as expected:
+        tf.as_transform(T, "T_0_V")
+    with pytest.raises(InvalidPose) as got:
+        tf.pose_from_transform(T, "T_0_V")
+    assert str(got.value) == str(expected.value) and got.value.field == "T_0_V"
+
+
+def test_pose_from_transform_takes_one_transform_only() -> None:
+    with pytest.raises(InvalidPose, match=r"shape \(4, 4\)"):
+        tf.pose_from_transform(np.stack([np.eye(4), np.eye(4)]))
+    with pytest.raises(InvalidPose, match="shape"):
+        tf.pose_from_transform(np.eye(3))
+
+
 def test_broadcasting() -> None:
     rng = np.random.default_rng(82)
     # Angles broadcast against each other.
