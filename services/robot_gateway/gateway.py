@@ -217,6 +217,7 @@ class Gateway:
         self._tasks: list[asyncio.Task[None]] = []
         self.published = 0
         self.dropped = 0
+        self.unpublishable = 0  # samples that failed their schema (never published)
         self.states: dict[str, ArmState] = {}
         self.online = OnlineControl(self)
 
@@ -403,7 +404,16 @@ class Gateway:
             while self._outbox:
                 subject, build, args = self._outbox.popleft()
                 try:
-                    await nc.publish(subject, build(*args).model_dump_json().encode())
+                    payload = build(*args).model_dump_json().encode()
+                except (ValidationError, AramisError) as exc:
+                    # a sample that fails its schema (a non-finite value) is not published, and the
+                    # publisher goes on with the others: the arm's own checks decide about the motion
+                    self.unpublishable += 1
+                    if self.unpublishable & (self.unpublishable - 1) == 0:  # 1st, 2nd, 4th, ...: no flood
+                        log.error("not published on %s (%d so far): %s", subject, self.unpublishable, exc)
+                    continue
+                try:
+                    await nc.publish(subject, payload)
                     self.published += 1
                 except nats.errors.Error:
                     self.dropped += 1

@@ -36,6 +36,7 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import logging
+import math
 import time
 from typing import Any
 
@@ -397,12 +398,18 @@ class MelfaAdapter:
         if packet.recv_type not in mxt.JOINT_TYPES:
             self.bad_replies += 1
             return
+        joints = packet.dat.values[:6]
+        if not all(map(math.isfinite, joints)):
+            # binary floats can carry NaN or infinity, which no check downstream expects in feedback: a
+            # corrupt reply counts as none, and a controller that sends only those goes silent and faults
+            self.bad_replies += 1
+            return
         self.replies += 1
         self._latency[self._latency_n % LATENCY_WINDOW] = time.perf_counter() - self._sent_at[packet.tcount & 0xFFFF]
         self._latency_n += 1
         if self._end_seen is not None and packet.tcount == self._end_tcount:
             self._end_seen.set()
-        self._reading.position[:] = packet.dat.values[:6]
+        self._reading.position[:] = joints
         self._reading.stamp = time.monotonic()
         self._reading.counter = packet.ccount
         self._echo = packet.tcount

@@ -287,3 +287,32 @@ def _append(into: list):  # type: ignore[no-untyped-def, type-arg]
         into.append(model)
 
     return handler
+
+
+async def test_a_sample_that_fails_its_schema_is_not_published_and_the_rest_still_are(
+    sim: SimulatedCell, tmp_path: Path, nats_url: str
+) -> None:
+    """One bad sample (a NaN, which the schema refuses) must not end the publisher: the bus would go quiet
+    for every arm while the arms run on."""
+    nc = await _connect_client(nats_url, name="test-robot-gateway", connect_timeout=5)
+    bus = Bus(nc, url=nats_url)
+    samples: list[ArmJointSample] = []
+    try:
+        await bus.subscribe_model(topics.arm_measured_js("arm2"), ArmJointSample, _append(samples))
+        await bus.barrier()
+        gw = Gateway(sim.cell, GatewaySettings(data_dir=tmp_path, nats_url=nats_url), bus)
+        await gw.start()
+        try:
+            await wait_for(lambda: len(samples) >= 5, "measured_js samples")
+            bad = np.full(6, np.nan)
+            gw.emit_joints("arm2", 1.0, bad, bad)
+            published = gw.published
+            await wait_for(lambda: gw.unpublishable == 1, "the bad sample refused")
+            await wait_for(lambda: gw.published >= published + 20, "publishing going on")
+            count = len(samples)
+            await wait_for(lambda: len(samples) >= count + 5, "samples after the bad one")
+        finally:
+            await gw.stop()
+    finally:
+        await bus.close()
+    assert all(np.isfinite(s.measured).all() and s.stamp != 1.0 for s in samples)

@@ -14,6 +14,7 @@ from services.robot_gateway.adapters.base import Lifecycle, RobotInterface, Stat
 from services.robot_gateway.adapters.melfa import MelfaAdapter
 from shared.errors import CommsTimeout, DeviceFault, StateConflict
 from shared.kinematics.robots import MELFA_RV6SL
+from shared.wire import mxt
 
 CYCLE = 0.005
 Q0 = np.array([0.1, 0.2, 1.5, 0.0, 0.5, 0.0])
@@ -196,3 +197,29 @@ async def test_unreachable_controller_is_a_comms_timeout() -> None:
     a = MelfaAdapter("gone", "127.0.0.1", port, 9, timeout=0.5)
     with pytest.raises(CommsTimeout):
         await a.configure()
+
+
+async def test_a_reply_with_non_finite_joints_counts_as_none(
+    sim: MelfaController, adapter: MelfaAdapter, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """MXT carries binary doubles, so a corrupt controller can send NaN or infinity as a joint: such a
+    reply is counted as bad and the feedback keeps the last finite position (no NaN reaches the arm)."""
+    await adapter.configure()
+    await adapter.activate()
+    await stream(adapter, Q0, lambda: adapter.read(0.0, CYCLE).status is Status.OK)
+    good = adapter.read(0.0, CYCLE).position.copy()
+    real = sim._monitor
+    monkeypatch.setattr(sim, "_monitor", lambda data_type: mxt.MxtData(values=[np.nan, np.inf, 0, 0, 0, 0, 0, 0]))
+    bad = adapter.bad_replies
+    statuses = []
+    for _ in range(10):
+        adapter.write(0.0, CYCLE, Q0)
+        await asyncio.sleep(CYCLE)
+        r = adapter.read(0.0, CYCLE)
+        statuses.append(r.status)
+        assert np.isfinite(r.position).all()
+    assert adapter.bad_replies - bad >= 9
+    assert statuses.count(Status.NO_REPLY) >= 9  # at most one good reply was in flight
+    np.testing.assert_array_equal(adapter.read(0.0, CYCLE).position, good)
+    monkeypatch.setattr(sim, "_monitor", real)
+    await stream(adapter, Q0, lambda: adapter.read(0.0, CYCLE).status is Status.OK)
