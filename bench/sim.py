@@ -35,6 +35,7 @@ from typing import NamedTuple
 
 import numpy as np
 
+from services.device_sim.settings import DeviceSimSettings
 from services.robot_gateway.adapters.base import Status
 from services.robot_gateway.adapters.melfa import MelfaAdapter
 from shared.cell import CellConfig, home_postures
@@ -73,6 +74,7 @@ def _start_sim(data_dir: Path, cycle: float) -> tuple[subprocess.Popen[bytes], s
         ARAMIS_LOG_LEVEL="WARNING",
         # the bench's own scheduling choice (shared.realtime) for the simulated controllers too
         ARAMIS_REALTIME_PRIORITY=str(ServiceSettings().realtime_priority),
+        ARAMIS_DEVICE_SIM_NICE=str(DeviceSimSettings().device_sim_nice),
     )
     log = (data_dir / "sim.log").open("wb")
     proc = subprocess.Popen(

@@ -25,11 +25,17 @@ Off by default (0). On the 2-core virtual machine this project is developed on, 
 showed no clear gain from real-time scheduling, and real-time throttling turned a spin into a 60 ms stop
 of every arm. Measure before switching it on.
 
-What helps without privilege is the other direction, :func:`yield_cpu`: the simulated cell, which stands in
-for controllers with CPUs of their own, lowers its own priority (``ARAMIS_DEVICE_SIM_NICE``, 10 by
-default), so that the gateway's loop waits less for a CPU. A process of the machine outside the project
-still competes at the ordinary priority (on the development machine, a RabbitMQ server that starts an
-Erlang VM every minute to check its port mapper took both cores for about 0.2 s each time).
+The other direction needs no privilege, :func:`yield_cpu`: the simulated cell, which stands in for
+controllers with CPUs of their own, can lower its own priority (``ARAMIS_DEVICE_SIM_NICE``), so that the
+gateway's loop waits less for a CPU. It is off by default, for what it costs: a process of the machine
+outside the project still competes at the ordinary priority and then takes the CPUs from the simulated
+devices first. On the development machine a RabbitMQ server starts an Erlang VM every minute (its port
+mapper check), which takes both cores for about 0.2 s; the simulated cell's loop then waited up to 56 ms
+of a 72 ms turn for a CPU, its drives and controllers fell silent for 60 ms, and the gateway faulted the
+arms, as it must. In ``aramis bench gateway`` runs alternated on that machine (seven at each setting,
+30 and 60 s windows), the loop's waits for a CPU in its write gaps were 13-130 ms per window at nice 10
+against 52-195 ms at nice 0, the missed cycles 0-27 against 2-15 (no clear difference), and three runs
+at nice 10 faulted in such a burst against one at nice 0.
 """
 
 from __future__ import annotations

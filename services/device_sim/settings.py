@@ -24,10 +24,12 @@ class DeviceSimSettings(ServiceSettings):
     device_sim_world_rate: float = Field(
         default=100.0, gt=0, le=2000, description="world-model updates per second; the amplifiers hold the newest"
     )
-    # The simulated cell stands in for controllers with CPUs of their own; on the gateway's machine it
-    # runs below the gateway's control loop (shared.realtime.yield_cpu), which otherwise waits for a CPU.
+    # The simulated cell stands in for controllers with CPUs of their own. On a machine it shares with the
+    # gateway, a nice above 0 puts it below the gateway's control loop (shared.realtime.yield_cpu): the
+    # loop waits less for a CPU, but a burst of another process then starves the simulated devices into
+    # silences that fault the arms. Off by default; see shared.realtime for the measurements.
     device_sim_nice: int = Field(
-        default=10, ge=0, le=19, description="nice value of the simulated cell's process (0 = the default priority)"
+        default=0, ge=0, le=19, description="nice value of the simulated cell's process (0 = the default priority)"
     )
     device_sim_seed: int = Field(default=0, description="seed of the sensor noise")
     device_sim_ephemeral: bool = Field(

@@ -1,4 +1,4 @@
-"""The simulated cell's entry point: it runs below the gateway's control loop (DeviceSimSettings.device_sim_nice)."""
+"""The simulated cell's entry point sets its priority (DeviceSimSettings.device_sim_nice) before it serves."""
 
 from __future__ import annotations
 
@@ -28,14 +28,14 @@ def _run_main(monkeypatch: pytest.MonkeyPatch) -> tuple[list[int], list[dict[str
 def test_the_simulated_cell_lowers_its_priority_before_it_serves(monkeypatch: pytest.MonkeyPatch) -> None:
     monkeypatch.delenv("ARAMIS_DEVICE_SIM_NICE", raising=False)
     nice, served = _run_main(monkeypatch)
-    assert nice == [10]
-    assert len(served) == 1 and served[0]["nice"] == [10]
+    assert nice == [0]  # the default priority unless asked
+    assert len(served) == 1 and served[0]["nice"] == [0]
 
 
 def test_the_nice_value_comes_from_the_settings(monkeypatch: pytest.MonkeyPatch) -> None:
-    monkeypatch.setenv("ARAMIS_DEVICE_SIM_NICE", "0")
-    nice, _ = _run_main(monkeypatch)
-    assert nice == [0]
+    monkeypatch.setenv("ARAMIS_DEVICE_SIM_NICE", "10")
+    nice, served = _run_main(monkeypatch)
+    assert nice == [10] and served[0]["nice"] == [10]
     monkeypatch.setenv("ARAMIS_DEVICE_SIM_NICE", "20")
     with pytest.raises(ValueError, match="device_sim_nice"):
         sim_main.main()
