@@ -15,7 +15,9 @@ to 4 ms late for a thread reading its own; ``CLOCK_THREAD_CPUTIME_ID`` is exact)
 * ``neither``: the rest, asleep although a tick was due, or descheduled by the hypervisor (steal). Up to
   one control period of each gap is the loop's ordinary wait for its next deadline.
 
-A sample costs about a microsecond with ``os.pread`` on a kept descriptor. Where the file cannot be read
+A sample (``os.pread`` on a kept descriptor and ``CLOCK_THREAD_CPUTIME_ID``, both system calls) costs
+3.5 us alone and a median of 10 us inside ``aramis bench gateway``, about 1.3 % of a core at four arms'
+writes; the bench carries that cost in its numbers. Where the file cannot be read
 (not Linux), the samples carry NaN and ``ThreadClock.available`` is False (the bench then prints no
 ``stalls`` line).
 """
