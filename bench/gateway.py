@@ -177,17 +177,22 @@ async def _run(seconds: float, collision: bool, with_bus: bool) -> None:
             ticks0 = {rt.name: rt.ticks for rt in arms}
             t_window = time.perf_counter()
             rejected = await asyncio.gather(*tasks)
+            ends = {rt.name: (rt.lateness(), rt.ticks) for rt in arms}  # the lateness rings as the window ends
             cpu1 = cpu_times()
             published = (bus.nc.stats["out_msgs"] - published0) if bus is not None else None
             after = await asyncio.to_thread(_controller_counts, url)
             faulted = [rt.name for rt in arms if rt.sm.state is OperatingState.FAULT]
+            reasons = {name: gateway.arms[name].sm.fault for name in faulted}
+            # before the statistics, which hold the loop for a while: the arms leave the real-time mode under
+            # control instead of meeting the switch box's and the controllers' fail-safes meanwhile
+            await gateway.stop()
             lat_all, tick_all = [], []
             arm_gaps: dict[str, Gaps] = {}
             for rt, rej in zip(arms, rejected, strict=True):
                 c = [x for x in calls[rt.name] if x >= t_window]
                 lat = _latencies(c, writes[rt.name])
-                lateness = rt.lateness()  # the newest ticks: keep those of the window
-                tick = lateness[max(0, lateness.size - (rt.ticks - ticks0[rt.name])) :]
+                lateness, ticks1 = ends[rt.name]  # the newest ticks: keep those of the window
+                tick = lateness[max(0, lateness.size - (ticks1 - ticks0[rt.name])) :]
                 lat_all.append(lat)
                 tick_all.append(tick)
                 d = after[rt.name] - before[rt.name]
@@ -211,7 +216,6 @@ async def _run(seconds: float, collision: bool, with_bus: bool) -> None:
                     f"{1e3 * cpu.ours:.0f} ms)"
                 )
             if faulted:
-                reasons = {name: gateway.arms[name].sm.fault for name in faulted}
                 print(f"  faulted: {', '.join(f'{name} ({why})' for name, why in reasons.items())}")
                 # what the simulated cell said meanwhile (its log goes with the temporary directory): each
                 # message once, the first ten, since a faulted arm's devices repeat theirs
@@ -223,7 +227,6 @@ async def _run(seconds: float, collision: bool, with_bus: bool) -> None:
                         print(f"  sim: {line}")
             if published is not None:
                 print(f"  bus: {published} messages published on NATS during the window")
-            await gateway.stop()
         finally:
             if bus is not None:
                 await bus.close()
