@@ -171,16 +171,17 @@ async def _run(seconds: float, collision: bool, with_bus: bool) -> None:
                 for i, rt in enumerate(arms)
             ]
             await asyncio.sleep(WARMUP)
-            before = await asyncio.to_thread(_controller_counts, url)
+            # the scan of /proc (3 ms) outside the counted window, where it would hold up the ticks
             cpu0 = cpu_times()
+            before = await asyncio.to_thread(_controller_counts, url)
             published0 = bus.nc.stats["out_msgs"] if bus is not None else 0
             ticks0 = {rt.name: rt.ticks for rt in arms}
             t_window = time.perf_counter()
             rejected = await asyncio.gather(*tasks)
             ends = {rt.name: (rt.lateness(), rt.ticks) for rt in arms}  # the lateness rings as the window ends
-            cpu1 = cpu_times()
             published = (bus.nc.stats["out_msgs"] - published0) if bus is not None else None
             after = await asyncio.to_thread(_controller_counts, url)
+            cpu1 = cpu_times()
             faulted = [rt.name for rt in arms if rt.sm.state is OperatingState.FAULT]
             reasons = {name: gateway.arms[name].sm.fault for name in faulted}
             # before the statistics, which hold the loop for a while: the arms leave the real-time mode under

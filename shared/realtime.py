@@ -30,12 +30,13 @@ controllers with CPUs of their own, can lower its own priority (``ARAMIS_DEVICE_
 gateway's loop waits less for a CPU. It is off by default, for what it costs: a process of the machine
 outside the project still competes at the ordinary priority and then takes the CPUs from the simulated
 devices first. On the development machine a RabbitMQ server starts an Erlang VM every minute (its port
-mapper check), which takes both cores for about 0.2 s; the simulated cell's loop then waited up to 56 ms
-of a 72 ms turn for a CPU, its drives and controllers fell silent for 60 ms, and the gateway faulted the
-arms, as it must. In ``aramis bench gateway`` runs alternated on that machine (seven at each setting,
-30 and 60 s windows), the loop's waits for a CPU in its write gaps were 13-130 ms per window at nice 10
-against 52-195 ms at nice 0, the missed cycles 0-27 against 2-15 (no clear difference), and three runs
-at nice 10 faulted in such a burst against one at nice 0.
+mapper check), which takes both cores for about 0.2 s; the simulated cell's loop then waited up to 80 ms
+of a 100 ms turn for a CPU, its drives and controllers fell silent for 60 ms, and the gateway faulted the
+arms, as it must. Over twelve ``aramis bench gateway`` runs at each setting on that machine (30 and 60 s
+windows, partly alternated), five runs at nice 10 faulted in such a burst against one at nice 0; the
+loop's waits for a CPU in its write gaps were 4-163 ms per window at nice 10 against 21-487 ms at nice 0
+(lower at nice 10 in five of six alternated pairs), and the missed cycles showed no clear difference
+(0-70 against 0-108).
 """
 
 from __future__ import annotations
@@ -114,9 +115,10 @@ def yield_cpu(nice: int, *, what: str) -> int:
     """Lower the calling thread's priority to ``nice`` (0-19) unless it is already that low; the nice in effect.
 
     Every thread the caller starts afterwards inherits it. For a process that stands in for hardware with
-    CPUs of its own (the simulated cell): on a machine it shares with the robot gateway, it should not
-    take a CPU from a control tick that is due. Lowering one's own priority needs no privilege. 0 asks
-    nothing; a platform without ``setpriority`` keeps its priority, and the result says 0.
+    CPUs of its own (the simulated cell), so that on a machine it shares with the robot gateway it takes a
+    CPU from a due control tick less often; the module docstring says what that costs. Lowering one's own
+    priority needs no privilege. 0 asks nothing; a platform without ``setpriority`` keeps its priority,
+    and the result says 0.
     """
     if not 0 <= nice <= MAX_NICE:
         raise ValueError(f"nice must be within 0..{MAX_NICE}, got {nice}")
@@ -124,7 +126,7 @@ def yield_cpu(nice: int, *, what: str) -> int:
         return 0
     now = current_nice()
     if nice > now:
-        os.setpriority(os.PRIO_PROCESS, 0, nice)  # on Linux, who 0 of PRIO_PROCESS is the calling thread
+        os.setpriority(os.PRIO_PROCESS, 0, nice)  # on Linux, PRIO_PROCESS with who 0 is the calling thread
         log.info("%s runs at nice %d", what, nice)
     return current_nice()
 
