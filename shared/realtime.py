@@ -112,22 +112,35 @@ def current_nice() -> int:
 
 
 def yield_cpu(nice: int, *, what: str) -> int:
-    """Lower the calling thread's priority to ``nice`` (0-19) unless it is already that low; the nice in effect.
+    """Lower every thread of this process to ``nice`` (0-19) unless one is already that low; the caller's nice.
 
-    Every thread the caller starts afterwards inherits it. For a process that stands in for hardware with
-    CPUs of its own (the simulated cell), so that on a machine it shares with the robot gateway it takes a
-    CPU from a due control tick less often; the module docstring says what that costs. Lowering one's own
-    priority needs no privilege. 0 asks nothing; a platform without ``setpriority`` keeps its priority,
-    and the result says 0.
+    Linux keeps a nice value per thread, and a new thread inherits its creator's: the threads that exist
+    (a BLAS library starts its own as NumPy loads) are lowered one by one from ``/proc/self/task``, and
+    those started afterwards inherit it. Where there is no such list, the calling thread only.
+
+    For a process that stands in for hardware with CPUs of its own (the simulated cell), so that on a
+    machine it shares with the robot gateway it takes a CPU from a due control tick less often; the module
+    docstring says what that costs. Lowering one's own priority needs no privilege. 0 asks nothing; a
+    platform without ``setpriority`` keeps its priority, and the result says 0.
     """
     if not 0 <= nice <= MAX_NICE:
         raise ValueError(f"nice must be within 0..{MAX_NICE}, got {nice}")
     if not hasattr(os, "setpriority"):
         return 0
-    now = current_nice()
-    if nice > now:
-        os.setpriority(os.PRIO_PROCESS, 0, nice)  # on Linux, PRIO_PROCESS with who 0 is the calling thread
-        log.info("%s runs at nice %d", what, nice)
+    try:
+        tasks = [int(t) for t in os.listdir("/proc/self/task")]
+    except OSError:
+        tasks = [0]  # PRIO_PROCESS with who 0: on Linux the calling thread
+    lowered = 0
+    for tid in tasks:
+        try:
+            if os.getpriority(os.PRIO_PROCESS, tid) < nice:
+                os.setpriority(os.PRIO_PROCESS, tid, nice)
+                lowered += 1
+        except OSError:  # a thread that ended meanwhile
+            continue
+    if lowered:
+        log.info("%s runs at nice %d (%d threads lowered)", what, nice, lowered)
     return current_nice()
 
 

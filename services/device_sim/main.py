@@ -70,9 +70,10 @@ def main() -> None:
     # The process's own thread runs the event loop and with it every control cycle; only the
     # service's entry point asks for it (an app served inside another process, a test, does not).
     enter_realtime(settings.realtime_priority, what="the simulated cell's controller loop")
-    # Before any thread starts, so that every thread of the cell runs at that priority (see
-    # DeviceSimSettings.device_sim_nice); the controllers judge the gateway's cycles by the kernel's
-    # receive times, so a simulated controller that runs late does not count a fresh MOVE as missed.
+    # Before the server starts its threads, which inherit the priority; the threads that exist already
+    # (BLAS's) are lowered too (see DeviceSimSettings.device_sim_nice). The controllers judge the
+    # gateway's cycles by the kernel's receive times, so a simulated controller that runs late does not
+    # count a fresh MOVE as missed.
     yield_cpu(settings.device_sim_nice, what="the simulated cell")
     uvicorn.run(
         create_app(settings),

@@ -8,15 +8,10 @@ import logging
 import os
 import subprocess
 import sys
-import threading
-from collections.abc import Callable
-from typing import TypeVar
 
 import pytest
 
 from shared import realtime
-
-T = TypeVar("T")
 
 pytestmark = pytest.mark.skipif(not hasattr(os, "sched_setscheduler"), reason="no POSIX scheduling here")
 
@@ -90,31 +85,35 @@ def test_a_refusal_is_a_warning_not_an_error(monkeypatch: pytest.MonkeyPatch, ca
     assert blas == []  # nothing else changes when it is refused
 
 
-def _in_thread(fn: Callable[[], T]) -> T:
-    """``fn()`` run in a thread of its own: a nice value, once raised, stays with its thread."""
-    out: list[T] = []
-    t = threading.Thread(target=lambda: out.append(fn()))
-    t.start()
-    t.join()
-    return out[0]
+NICE_CHILD = r"""
+import json, threading
+from shared.realtime import current_nice, yield_cpu
+seen, go = {}, threading.Event()
+def early():
+    go.wait()
+    seen["early"] = current_nice()
+t = threading.Thread(target=early)
+t.start()  # a thread that exists before the call, as BLAS's do
+before = current_nice()
+got = yield_cpu(min(before + 3, 19), what="test process")
+again = yield_cpu(0, what="test process"), yield_cpu(max(before + 2, 0), what="test process")
+late = threading.Thread(target=lambda: seen.update(late=current_nice()))
+late.start(); late.join()
+go.set(); t.join()
+print(json.dumps({"before": before, "got": got, "again": again, "main": current_nice(), **seen}))
+"""
 
 
-def test_yield_cpu_lowers_the_calling_thread_and_the_threads_it_starts_not_the_others() -> None:
+def test_yield_cpu_lowers_every_thread_of_the_process_and_those_it_starts() -> None:
+    """In a child interpreter: a nice value, once raised, stays (this test process keeps its own)."""
     main_before = realtime.current_nice()
-
-    def run() -> tuple[int, int, int, int, int]:
-        start = realtime.current_nice()
-        target = min(start + 3, realtime.MAX_NICE)
-        got = realtime.yield_cpu(target, what="a test thread")
-        inherited = _in_thread(realtime.current_nice)
-        # a higher priority is never asked for: lowering the nice again changes nothing
-        kept = realtime.yield_cpu(0, what="a test thread"), realtime.yield_cpu(max(target - 1, 0), what="t")
-        return target, got, inherited, kept[0], kept[1]
-
-    target, got, inherited, kept_zero, kept_lower = _in_thread(run)
-    assert got == target and inherited == target
-    assert kept_zero == target and kept_lower == target
-    assert realtime.current_nice() == main_before  # the test's own thread runs on as it was
+    out = subprocess.run([sys.executable, "-c", NICE_CHILD], capture_output=True, text=True, check=True, timeout=60)
+    got = json.loads(out.stdout.strip().splitlines()[-1])
+    target = min(got["before"] + 3, realtime.MAX_NICE)
+    assert got["got"] == target and got["main"] == target
+    assert got["early"] == target and got["late"] == target
+    assert got["again"] == [target, target]  # a higher priority is never asked for
+    assert realtime.current_nice() == main_before
 
 
 @pytest.mark.parametrize("nice", [-1, 20])
