@@ -25,7 +25,7 @@ def _run_main(monkeypatch: pytest.MonkeyPatch) -> tuple[list[int], list[dict[str
     return nice, served
 
 
-def test_the_simulated_cell_lowers_its_priority_before_it_serves(monkeypatch: pytest.MonkeyPatch) -> None:
+def test_the_simulated_cell_sets_its_priority_before_it_serves(monkeypatch: pytest.MonkeyPatch) -> None:
     monkeypatch.delenv("ARAMIS_DEVICE_SIM_NICE", raising=False)
     nice, served = _run_main(monkeypatch)
     assert nice == [0]  # the default priority unless asked
