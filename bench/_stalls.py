@@ -136,9 +136,9 @@ class CpuTimes:
         return self.every - self.ours
 
 
-def cpu_times(pid: int | None = None) -> CpuTimes | None:
-    """Now, for ``pid`` (this process by default) and its direct children; None where ``/proc`` has no answer."""
-    root = os.getpid() if pid is None else pid
+def cpu_times() -> CpuTimes | None:
+    """Now, for this process and its direct children; None where ``/proc`` has no answer."""
+    root = os.getpid()
     tick = os.sysconf("SC_CLK_TCK")
     try:
         with open("/proc/stat") as f:
