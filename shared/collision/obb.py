@@ -326,8 +326,8 @@ def _overlap_kernel(R: FloatArray, T: FloatArray, ha: FloatArray, hb: FloatArray
             norm = np.sqrt(np.maximum(1.0 - R[i, j] * R[i, j], 0.0))
             sep2 |= np.abs(t) - ra - rb > tol * norm + guard
     sep[np.flatnonzero(~sep)] = sep2
-    out = ~sep
-    return out
+    overlap: BoolArray = ~sep
+    return overlap
 
 
 def obb_overlap(a: OBBs, b: OBBs, *, tol: float = OVERLAP_TOL) -> BoolArray:
