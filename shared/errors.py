@@ -11,7 +11,9 @@ raises framework exceptions.
     AramisError
     ├── InvalidInput                  bad value from a caller (422)
     │   ├── InvalidPose               not a finite rigid transform
-    │   └── ConfigError               a configuration file or field is wrong
+    │   ├── ConfigError               a configuration file or field is wrong
+    │   ├── InvalidPath               a request path the frontend will not forward (400)
+    │   └── BodyTooLarge              a request body over its route's limit (413)
     ├── NotFound                      unknown id or name (404)
     ├── StateConflict                 not allowed in the current state (409)
     ├── KinematicsError               a pose the mechanism cannot take (422)
@@ -22,9 +24,11 @@ raises framework exceptions.
     ├── PlanningError                 (422)
     │   └── Infeasible                no trajectory satisfies the constraints
     ├── DemonstrationRejected         a demonstration does not fit its task (422)
-    └── HardwareError                 a device misbehaved (503)
-        ├── CommsTimeout              a device or the bus stopped answering
-        └── DeviceFault               a device reported an alarm
+    ├── HardwareError                 a device misbehaved (503)
+    │   ├── CommsTimeout              a device or the bus stopped answering
+    │   └── DeviceFault               a device reported an alarm
+    └── UpstreamError                 a service behind the frontend failed to answer (502)
+        └── UpstreamTimeout           it did not answer in time (504)
 """
 
 from __future__ import annotations
@@ -84,6 +88,16 @@ class ConfigError(InvalidInput):
     code = "config_error"
 
 
+class InvalidPath(InvalidInput):
+    status_code = 400
+    code = "invalid_path"
+
+
+class BodyTooLarge(InvalidInput):
+    status_code = 413
+    code = "body_too_large"
+
+
 class NotFound(AramisError, LookupError):
     status_code = 404
     code = "not_found"
@@ -141,3 +155,13 @@ class CommsTimeout(HardwareError):
 
 class DeviceFault(HardwareError):
     code = "device_fault"
+
+
+class UpstreamError(AramisError):
+    status_code = 502
+    code = "upstream_error"
+
+
+class UpstreamTimeout(UpstreamError):
+    status_code = 504
+    code = "upstream_timeout"

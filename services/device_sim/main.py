@@ -15,7 +15,7 @@ from fastapi import FastAPI
 from services.device_sim import api
 from services.device_sim.host import SimulatedCell
 from services.device_sim.settings import DeviceSimSettings
-from services.http import install_error_handlers
+from services.http import install_http
 from shared.bus import open_bus
 from shared.cell import load_cell
 from shared.health import publish_heartbeats
@@ -58,8 +58,8 @@ def create_app(settings: DeviceSimSettings | None = None) -> FastAPI:
             finally:
                 await cell.stop()
 
-    app = FastAPI(title="ARAMIS simulated cell", version="0.1.0", lifespan=lifespan)
-    install_error_handlers(app)
+    app = FastAPI(title="ARAMIS simulated cell", version="0.1.0", lifespan=lifespan, docs_url=None, redoc_url=None)
+    install_http(app, service=SERVICE)
     app.include_router(api.router)
     return app
 

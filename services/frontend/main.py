@@ -15,7 +15,7 @@ from fastapi.staticfiles import StaticFiles
 
 from services.frontend import api, proxy, ws
 from services.frontend.settings import FrontendSettings
-from services.http import install_error_handlers
+from services.http import install_http
 from shared import topics
 from shared.bus import open_bus
 from shared.cell import load_cell
@@ -24,6 +24,11 @@ from shared.schemas.health import ServiceHealth
 
 SERVICE = "frontend"
 log = logging.getLogger(__name__)
+DESCRIPTION = (
+    "The frontend's own routes. Each service behind it has its API under `/api/<service>/`, "
+    "documented at `/api/<service>/docs` (e.g. [robot_gateway](/api/robot_gateway/docs), "
+    "[skill_learning](/api/skill_learning/docs), [device_sim](/api/device_sim/docs))."
+)
 
 
 def create_app(settings: FrontendSettings | None = None) -> FastAPI:
@@ -35,7 +40,7 @@ def create_app(settings: FrontendSettings | None = None) -> FastAPI:
         app.state.cell = load_cell(cfg.cell)
         board = HealthBoard()
         app.state.health = board
-        async with open_bus(cfg, name=SERVICE) as bus, httpx.AsyncClient() as http:
+        async with open_bus(cfg, name=SERVICE) as bus, httpx.AsyncClient(limits=proxy.LIMITS) as http:
             app.state.bus = bus
             app.state.http = http
             await bus.subscribe_model(topics.HEALTH_ALL, ServiceHealth, board.handle)
@@ -47,8 +52,16 @@ def create_app(settings: FrontendSettings | None = None) -> FastAPI:
                 with contextlib.suppress(asyncio.CancelledError):
                     await beats
 
-    app = FastAPI(title="ARAMIS", version="0.1.0", lifespan=lifespan)
-    install_error_handlers(app)
+    app = FastAPI(
+        title="ARAMIS",
+        version="0.1.0",
+        lifespan=lifespan,
+        docs_url=None,
+        redoc_url=None,
+        description=DESCRIPTION,
+    )
+    # The limits of the routes it forwards too: it buffers a proxied body (services.http.ROUTE_BODY_LIMITS).
+    install_http(app, service=SERVICE)
     app.include_router(api.router)
     app.include_router(ws.router)
     app.include_router(proxy.router)

@@ -12,7 +12,7 @@ from contextlib import asynccontextmanager
 import uvicorn
 from fastapi import FastAPI
 
-from services.http import install_error_handlers
+from services.http import install_http
 from services.robot_gateway import api
 from services.robot_gateway.gateway import Gateway
 from services.robot_gateway.settings import GatewaySettings
@@ -56,8 +56,8 @@ def create_app(settings: GatewaySettings | None = None, *, cell: CellConfig | No
                 # Before the bus closes: the arms stop under control whatever happens to NATS.
                 await gateway.stop()
 
-    app = FastAPI(title="ARAMIS robot gateway", version="0.1.0", lifespan=lifespan)
-    install_error_handlers(app)
+    app = FastAPI(title="ARAMIS robot gateway", version="0.1.0", lifespan=lifespan, docs_url=None, redoc_url=None)
+    install_http(app, service=SERVICE)
     app.include_router(api.router)
     app.include_router(api.ws_router)
     return app
@@ -76,8 +76,7 @@ def main() -> None:
         log_level=settings.log_level.lower(),
         # asyncio's loop, not uvloop (uvicorn's "auto" where it is installed): libuv's timers count whole
         # milliseconds from a clock read once per turn of the loop, so 3 ms ticks fire up to a millisecond
-        # off. `aramis bench gateway --loop uvloop` against the default, 30 s each, alternated on the
-        # development machine: while it was loaded, missed cycles 608 / faulted / faulted against 28 / 17
-        # (faulted) / 30; while it was quiet, 1 / 13 / 8 / 0 against 2 / 1 / 12 / 11, no difference.
+        # off, and on a loaded machine the arms missed far more cycles and faulted; see
+        # docs/decisions/0003-asyncio-loop-for-the-gateway.md.
         loop="asyncio",
     )

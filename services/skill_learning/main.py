@@ -10,7 +10,7 @@ from contextlib import asynccontextmanager
 import uvicorn
 from fastapi import FastAPI
 
-from services.http import install_error_handlers
+from services.http import install_http
 from services.skill_learning import api, demonstrations_api, handlers, task_repository, tasks_api
 from services.skill_learning.recorder import Recorder
 from services.skill_learning.settings import SkillLearningSettings
@@ -34,7 +34,7 @@ def create_app(settings: SkillLearningSettings | None = None) -> FastAPI:
         sessions = session_factory(engine)
         app.state.sessions = sessions
         try:
-            # the built-in tasks (the knot of thesis 5.6), stored once; a user's edits survive restarts
+            # the built-in tasks (the knot of thesis 5.6), stored once and read-only: a user edits a copy
             async with sessions() as session, session.begin():
                 await task_repository.seed_builtin_tasks(session)
             async with open_bus(cfg, name=SERVICE) as bus:
@@ -87,8 +87,8 @@ def create_app(settings: SkillLearningSettings | None = None) -> FastAPI:
         finally:
             await engine.dispose()
 
-    app = FastAPI(title="ARAMIS skill learning", version="0.1.0", lifespan=lifespan)
-    install_error_handlers(app)
+    app = FastAPI(title="ARAMIS skill learning", version="0.1.0", lifespan=lifespan, docs_url=None, redoc_url=None)
+    install_http(app, service=SERVICE)
     app.include_router(api.router)
     app.include_router(tasks_api.router)
     app.include_router(demonstrations_api.router)
