@@ -17,6 +17,7 @@ from services.device_sim.base import Level
 from services.device_sim.host import SimulatedCell
 from services.robot_gateway.adapters.base import SWITCH_NAMES
 from shared.errors import InvalidInput, NotFound, StateConflict
+from shared.schemas.numbers import JsonFloat, JsonInt32, JsonInt64
 
 router = APIRouter(prefix="/api")
 
@@ -34,11 +35,13 @@ class FaultPatch(BaseModel):
 
     model_config = ConfigDict(extra="forbid")
 
-    drop_next: int | None = Field(default=None, ge=0, le=1_000_000, description="replies to swallow next")
-    drop_rate: float | None = Field(default=None, ge=0.0, le=1.0, description="probability of losing a reply")
-    delay: float | None = Field(default=None, ge=0.0, le=5.0, description="s every reply is held back")
+    drop_next: JsonInt64 | None = Field(default=None, ge=0, le=1_000_000, description="replies to swallow next")
+    drop_rate: JsonFloat | None = Field(default=None, ge=0.0, le=1.0, description="probability of losing a reply")
+    delay: JsonFloat | None = Field(default=None, ge=0.0, le=5.0, description="s every reply is held back")
     silent: bool | None = Field(default=None, description="answer nothing")
-    seed: int | None = None
+    # 32 bits are seeds enough, and a nullable field's bounds reach the OpenAPI document as floats,
+    # which cannot hold 2**63 - 1 (it would read 2**63).
+    seed: JsonInt32 | None = Field(default=None, description="seed of the drop_rate draws, for a reproducible loss")
 
 
 class SwitchSet(BaseModel):

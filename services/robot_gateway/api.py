@@ -32,6 +32,7 @@ from services.robot_gateway.arm import ArmRuntime
 from services.robot_gateway.commands import CartesianCommand, JawCommand, TareCommand
 from services.robot_gateway.gateway import Gateway
 from services.robot_gateway.online import OnlinePublic, OnlineStart, OnlineStop
+from shared.schemas.numbers import JsonFloat
 
 router = APIRouter(prefix="/api", tags=["robot gateway"])
 ws_router = APIRouter()
@@ -50,7 +51,8 @@ class JointCommand(BaseModel):
 
     model_config = ConfigDict(extra="forbid")
 
-    position: list[float] = Field(min_length=1, description="joint positions, rad (m for a prismatic joint)")
+    # Not finite-checked here: the arm's own check names the joint (code not_finite).
+    position: list[JsonFloat] = Field(min_length=1, description="joint positions, rad (m for a prismatic joint)")
 
 
 class CollisionSetting(BaseModel):

@@ -23,6 +23,7 @@ from pydantic import BaseModel, ConfigDict, Field, TypeAdapter
 from shared.errors import InvalidInput
 from shared.kinematics.transforms import FloatArray
 from shared.schemas.geometry import Pose
+from shared.schemas.numbers import JsonFloat
 
 #: The frame Cartesian commands are expressed in (thesis 3.3.3: the basis frame).
 BASIS_FRAME = "0"
@@ -34,7 +35,7 @@ class CartesianCommand(BaseModel):
     model_config = ConfigDict(extra="forbid")
 
     pose: Pose = Field(description="pose of the virtual instrument point V in frame '0'")
-    jaw: float | None = Field(default=None, allow_inf_nan=False, description="jaw opening, rad; unset keeps it")
+    jaw: JsonFloat | None = Field(default=None, allow_inf_nan=False, description="jaw opening, rad; unset keeps it")
 
     def matrix(self) -> FloatArray:
         """``T_0_V`` (4, 4); InvalidInput naming ``pose.frame`` for any other frame."""
@@ -50,7 +51,7 @@ class JawCommand(BaseModel):
 
     model_config = ConfigDict(extra="forbid")
 
-    angle: float | None = Field(default=None, allow_inf_nan=False, description="jaw opening, rad")
+    angle: JsonFloat | None = Field(default=None, allow_inf_nan=False, description="jaw opening, rad")
     open: bool | None = Field(default=None, description="true: to the upper jaw limit, false: to the lower")
 
 
@@ -64,7 +65,7 @@ class StreamServoJp(BaseModel):
     model_config = ConfigDict(extra="forbid")
 
     command: Literal["servo_jp"]
-    position: list[float] = Field(min_length=1)
+    position: list[JsonFloat] = Field(min_length=1)
 
 
 class StreamServoCp(CartesianCommand):

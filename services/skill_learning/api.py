@@ -12,6 +12,7 @@ from sqlalchemy.ext.asyncio import AsyncSession
 from services.skill_learning import repository
 from services.skill_learning.recorder import Recorder
 from shared.errors import InvalidInput, StateConflict
+from shared.schemas.numbers import Id, JsonFiniteFloat, JsonInt32, Offset
 from shared.schemas.samples import ActivityAnnotation, RecordingStart, RecordingStatus, RecordingStop
 from shared.store.models import Annotation, Dataset, Stream
 
@@ -70,8 +71,8 @@ class AnnotationPublic(BaseModel):
 class AnnotationCreate(BaseModel):
     model_config = ConfigDict(extra="forbid")
 
-    t: float = Field(allow_inf_nan=False, description="s since the Unix epoch, when the activity began")
-    code: int
+    t: JsonFiniteFloat = Field(description="s since the Unix epoch, when the activity began")
+    code: JsonInt32 = Field(description="stored in an INTEGER column: 32 bits")
     label: str = Field(default="", max_length=200)
 
 
@@ -96,20 +97,20 @@ def _dataset(ds: Dataset, streams: list[Stream] | None = None) -> DatasetPublic:
 
 @router.get("/datasets", summary="Recorded data sets")
 async def list_datasets(
-    session: SessionDep, offset: Annotated[int, Query(ge=0)] = 0, limit: Annotated[int, Query(ge=1, le=1000)] = 100
+    session: SessionDep, offset: Offset = 0, limit: Annotated[int, Query(ge=1, le=1000)] = 100
 ) -> dict[str, Any]:
     rows, count = await repository.list_datasets(session, offset=offset, limit=limit)
     return {"data": [_dataset(r).model_dump() for r in rows], "count": count}
 
 
 @router.get("/datasets/{dataset_id}", summary="One data set with its streams")
-async def get_dataset(session: SessionDep, dataset_id: int) -> DatasetPublic:
+async def get_dataset(session: SessionDep, dataset_id: Id) -> DatasetPublic:
     ds = await repository.get_dataset(session, dataset_id=dataset_id)
     return _dataset(ds, await repository.dataset_streams(session, dataset_id=dataset_id))
 
 
 @router.delete("/datasets/{dataset_id}", status_code=204, summary="Delete a data set and its samples")
-async def delete_dataset(session: SessionDep, recorder: RecorderDep, dataset_id: int) -> Response:
+async def delete_dataset(session: SessionDep, recorder: RecorderDep, dataset_id: Id) -> Response:
     if recorder.is_recording(dataset_id):
         raise StateConflict(f"Data set {dataset_id} is being recorded; stop the recording first", field="dataset_id")
     await repository.delete_dataset(session, dataset_id=dataset_id)
@@ -119,7 +120,7 @@ async def delete_dataset(session: SessionDep, recorder: RecorderDep, dataset_id:
 @router.get("/datasets/{dataset_id}/samples/{stream}", summary="Samples of one stream in a time range")
 async def samples(
     session: SessionDep,
-    dataset_id: int,
+    dataset_id: Id,
     stream: str,
     t0: Annotated[float | None, Query(allow_inf_nan=False, description="from, s since the Unix epoch")] = None,
     t1: Annotated[float | None, Query(allow_inf_nan=False, description="to, s since the Unix epoch")] = None,
@@ -142,13 +143,13 @@ async def samples(
 
 
 @router.get("/datasets/{dataset_id}/annotations", summary="Activity annotations of a data set")
-async def list_annotations(session: SessionDep, dataset_id: int) -> dict[str, Any]:
+async def list_annotations(session: SessionDep, dataset_id: Id) -> dict[str, Any]:
     rows = await repository.list_annotations(session, dataset_id=dataset_id)
     return {"data": [AnnotationPublic.model_validate(r).model_dump() for r in rows], "count": len(rows)}
 
 
 @router.post("/datasets/{dataset_id}/annotations", status_code=201, summary="Annotate a data set afterwards")
-async def add_annotation(session: SessionDep, dataset_id: int, body: AnnotationCreate) -> AnnotationPublic:
+async def add_annotation(session: SessionDep, dataset_id: Id, body: AnnotationCreate) -> AnnotationPublic:
     row = await repository.add_annotation(session, dataset_id=dataset_id, t=body.t, code=body.code, label=body.label)
     return AnnotationPublic.model_validate(row)
 
@@ -156,7 +157,7 @@ async def add_annotation(session: SessionDep, dataset_id: int, body: AnnotationC
 @router.get("/datasets/{dataset_id}/export", summary="Export as NPZ (whole data set) or CSV (one stream)")
 async def export(
     session: SessionDep,
-    dataset_id: int,
+    dataset_id: Id,
     format: Literal["npz", "csv"] = "npz",
     stream: str | None = None,
 ) -> Response:

@@ -43,6 +43,7 @@ from services.skill_learning.core.tasks import Task
 from shared.cell import CellConfig, builtin_cells, load_cell
 from shared.config import DEFAULT_CELL
 from shared.errors import DemonstrationRejected
+from shared.schemas.numbers import Id, JsonFiniteFloat, JsonId
 from shared.store.models import Demonstration, Primitive
 from shared.store.streams import stream_key
 
@@ -50,10 +51,10 @@ router = APIRouter(tags=["demonstrations"])
 
 
 class DemonstrationCreate(BaseModel):
-    task_id: int
-    dataset_id: int
-    t_start: float | None = Field(default=None, description="s, the first time of the data set to use")
-    t_end: float | None = Field(default=None, description="s, the last time of the data set to use")
+    task_id: JsonId
+    dataset_id: JsonId
+    t_start: JsonFiniteFloat | None = Field(default=None, description="s, the first time of the data set to use")
+    t_end: JsonFiniteFloat | None = Field(default=None, description="s, the last time of the data set to use")
 
 
 def get_service_cell(request: Request) -> str:
@@ -184,13 +185,13 @@ async def submit_demonstration(
 
 
 @router.get("/api/demonstrations/{demonstration_id}", summary="A demonstration's primitives or its rejection")
-async def get_demonstration(session: SessionDep, demonstration_id: int) -> dict[str, Any]:
+async def get_demonstration(session: SessionDep, demonstration_id: Id) -> dict[str, Any]:
     row = await demos.get_demonstration(session, demonstration_id=demonstration_id)
     return _body(row, await demos.demonstration_primitives(session, demonstration_id=demonstration_id))
 
 
 @router.get("/api/tasks/{task_id}/knowledge", summary="The task-specific knowledge base of a task")
-async def get_knowledge(session: SessionDep, task_id: int) -> dict[str, Any]:
+async def get_knowledge(session: SessionDep, task_id: Id) -> dict[str, Any]:
     task = task_repository.task_from_row(await task_repository.get_task(session, task_id=task_id))
     features = await demos.accepted_features(session, task_id=task_id)
     return await asyncio.to_thread(knowledge_base, task, features)

@@ -5,6 +5,12 @@ A row keeps the name and description in columns and the rest of the task
 ``core.tasks.DEFINITION_FORMAT`` so a later shape can be migrated. Callers pass
 tasks that :func:`~services.skill_learning.core.tasks.validate_task` accepted;
 this module does not validate again.
+
+The built-in tasks (:func:`~services.skill_learning.core.builtin_tasks.builtin_tasks`)
+are stored by :func:`seed_builtin_tasks` with their key in ``builtin``, and such a
+row is read-only: replacing or deleting it is a :class:`StateConflict` that says
+so, and :func:`copy_task` gives the editable copy. Demonstrations of a built-in
+task are stored as of any other.
 """
 
 from __future__ import annotations
@@ -19,6 +25,11 @@ from services.skill_learning.core.builtin_tasks import builtin_tasks
 from services.skill_learning.core.tasks import Task as TaskModel
 from shared.errors import NotFound, StateConflict
 from shared.store.models import Task
+
+#: The length of the name column.
+NAME_MAX = 200
+#: Copies of one task that :func:`copy_task` names by itself before it asks for a name.
+MAX_COPIES = 100
 
 
 def task_from_row(row: Task) -> TaskModel:
@@ -56,16 +67,61 @@ async def _flush(session: AsyncSession, *, name: str) -> None:
         raise StateConflict(f"A task named {name!r} exists already", field="name", value=name) from exc
 
 
-async def create_task(session: AsyncSession, *, task: TaskModel) -> Task:
+async def writable_task(session: AsyncSession, *, task_id: int) -> Task:
+    """The task's row, or :class:`StateConflict` for a built-in one: it changes only with the code."""
+    row = await get_task(session, task_id=task_id)
+    if row.builtin is not None:
+        raise StateConflict(
+            f"Task {task_id} is the built-in task {row.builtin!r} and read-only; "
+            f"for a task you can edit, copy it (POST /api/tasks/{task_id}/copy) and change the copy",
+            field="task_id",
+            value=task_id,
+            builtin=row.builtin,
+        )
+    return row
+
+
+async def create_task(session: AsyncSession, *, task: TaskModel, builtin: str | None = None) -> Task:
     await _name_free(session, name=task.name)
-    row = Task(name=task.name, description=task.description, definition=task.definition(), created=time.time())
+    row = Task(
+        name=task.name,
+        description=task.description,
+        definition=task.definition(),
+        created=time.time(),
+        builtin=builtin,
+    )
     session.add(row)
     await _flush(session, name=task.name)
     return row
 
 
+def _copy_names(name: str) -> list[str]:
+    """``name (copy)``, ``name (copy 2)``, ...: the names a copy may take, each within the column's 200."""
+    out = []
+    for n in range(1, MAX_COPIES + 1):
+        suffix = " (copy)" if n == 1 else f" (copy {n})"
+        out.append(name[: NAME_MAX - len(suffix)] + suffix)
+    return out
+
+
+async def copy_task(session: AsyncSession, *, task_id: int, name: str | None = None) -> Task:
+    """A new, editable task with the content of ``task_id`` (a built-in one too).
+
+    Named ``name``, or the first free one of ``<name> (copy)``, ``<name> (copy 2)``, ...
+    """
+    source = task_from_row(await get_task(session, task_id=task_id))
+    if name is None:
+        for candidate in _copy_names(source.name):
+            if await find_task(session, name=candidate) is None:
+                name = candidate
+                break
+        else:
+            raise StateConflict(f"Task {task_id} has {MAX_COPIES} copies already; name the copy (?name=)", field="name")
+    return await create_task(session, task=source.model_copy(update={"name": name}))
+
+
 async def update_task(session: AsyncSession, *, task_id: int, task: TaskModel) -> Task:
-    row = await get_task(session, task_id=task_id)
+    row = await writable_task(session, task_id=task_id)
     await _name_free(session, name=task.name, task_id=task_id)
     row.name = task.name
     row.description = task.description
@@ -75,20 +131,30 @@ async def update_task(session: AsyncSession, *, task_id: int, task: TaskModel) -
 
 
 async def delete_task(session: AsyncSession, *, task_id: int) -> None:
-    row = await get_task(session, task_id=task_id)
+    row = await writable_task(session, task_id=task_id)
     await session.delete(row)
     await session.flush()
 
 
 async def seed_builtin_tasks(session: AsyncSession) -> list[Task]:
-    """Store every built-in task whose name is not taken yet; the rows created (none on a second call).
+    """Store every built-in task not stored yet, marked read-only; the rows created (none on a second call).
 
-    A task of the same name is left alone, so edits a user made to a seeded
-    task survive a restart. One service process seeds at a time (the lifespan);
-    two racing processes would see a :class:`StateConflict` from the loser.
+    A row of the built-in's name that is not marked was stored before built-ins
+    were marked (or by a user). If it still equals the built-in, it is the
+    built-in and is marked now; otherwise it is a user's task and stays as it
+    is, editable, and the built-in is not stored beside it (the name is
+    unique; ``GET /api/tasks/builtin/{key}`` still serves it). One service
+    process seeds at a time (the lifespan); two racing processes would see a
+    :class:`StateConflict` from the loser.
     """
     created = []
-    for task in builtin_tasks().values():
-        if await find_task(session, name=task.name) is None:
-            created.append(await create_task(session, task=task))
+    for key, task in builtin_tasks().items():
+        if await session.scalar(select(Task.id).where(Task.builtin == key)) is not None:
+            continue
+        same_name = await find_task(session, name=task.name)
+        if same_name is None:
+            created.append(await create_task(session, task=task, builtin=key))
+        elif same_name.builtin is None and task_from_row(same_name) == task:
+            same_name.builtin = key
+            await session.flush()
     return created

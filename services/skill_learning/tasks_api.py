@@ -8,8 +8,11 @@ every problem, each with its path::
     {"error": "invalid_input", "message": "Invalid task: ...", "field": "tracks[1].tasklets[1].partner",
      "details": {"problems": [{"path": "...", "message": "...", "code": "partner_missing", "tasklets": [...]}]}}
 
-The built-in tasks are served read-only under ``/api/tasks/builtin``; storing
-them is :func:`task_repository.seed_builtin_tasks`, called from the lifespan.
+The built-in tasks are served under ``/api/tasks/builtin``; storing them is
+:func:`task_repository.seed_builtin_tasks`, called from the lifespan. A stored
+built-in (``builtin`` names its key) is read-only: ``PUT`` and ``DELETE`` on it
+answer 409 and change nothing; ``POST /api/tasks/{id}/copy`` makes an editable
+copy of it (or of any task).
 """
 
 from __future__ import annotations
@@ -24,6 +27,7 @@ from services.skill_learning.api import SessionDep
 from services.skill_learning.core.builtin_tasks import builtin_tasks
 from services.skill_learning.core.tasks import Problem, Task, parse_task, require_valid
 from shared.errors import NotFound
+from shared.schemas.numbers import Id, Offset
 from shared.store.models import Task as TaskRow
 
 router = APIRouter(prefix="/api/tasks", tags=["tasks"])
@@ -41,6 +45,9 @@ TaskBody = Annotated[Any, Body()]
 class TaskPublic(Task):
     id: int
     created: float = Field(description="s since the Unix epoch")
+    builtin: str | None = Field(
+        default=None, description="key of the built-in task this is (read-only: copy it to edit); null for others"
+    )
 
 
 class ValidationResult(BaseModel):
@@ -55,7 +62,7 @@ class BuiltinTask(BaseModel):
 
 def _public(row: TaskRow) -> TaskPublic:
     task = task_repository.task_from_row(row)
-    return TaskPublic(**task.model_dump(), id=row.id, created=row.created)
+    return TaskPublic(**task.model_dump(), id=row.id, created=row.created, builtin=row.builtin)
 
 
 @router.get("/builtin", summary="The built-in task patterns (not stored)")
@@ -96,24 +103,37 @@ async def create_task(session: SessionDep, payload: TaskBody) -> TaskPublic:
 
 @router.get("", summary="Stored tasks")
 async def list_tasks(
-    session: SessionDep, offset: Annotated[int, Query(ge=0)] = 0, limit: Annotated[int, Query(ge=1, le=1000)] = 100
+    session: SessionDep, offset: Offset = 0, limit: Annotated[int, Query(ge=1, le=1000)] = 100
 ) -> dict[str, Any]:
     rows, count = await task_repository.list_tasks(session, offset=offset, limit=limit)
     return {"data": [_public(r).model_dump(mode="json") for r in rows], "count": count}
 
 
 @router.get("/{task_id}", summary="One stored task")
-async def get_task(session: SessionDep, task_id: int) -> TaskPublic:
+async def get_task(session: SessionDep, task_id: Id) -> TaskPublic:
     return _public(await task_repository.get_task(session, task_id=task_id))
 
 
-@router.put("/{task_id}", summary="Replace a stored task (validated like a new one)", openapi_extra=_TASK_BODY)
-async def update_task(session: SessionDep, task_id: int, payload: TaskBody) -> TaskPublic:
+@router.post("/{task_id}/copy", status_code=201, summary="Copy a task (a built-in one too) into a new, editable one")
+async def copy_task(
+    session: SessionDep,
+    task_id: Id,
+    name: Annotated[str | None, Query(min_length=1, max_length=200, description="default: '<name> (copy)'")] = None,
+) -> TaskPublic:
+    return _public(await task_repository.copy_task(session, task_id=task_id, name=name))
+
+
+@router.put(
+    "/{task_id}",
+    summary="Replace a stored task (validated like a new one; 409 for a built-in one)",
+    openapi_extra=_TASK_BODY,
+)
+async def update_task(session: SessionDep, task_id: Id, payload: TaskBody) -> TaskPublic:
     task = require_valid(payload)
     return _public(await task_repository.update_task(session, task_id=task_id, task=task))
 
 
-@router.delete("/{task_id}", status_code=204, summary="Delete a stored task")
-async def delete_task(session: SessionDep, task_id: int) -> Response:
+@router.delete("/{task_id}", status_code=204, summary="Delete a stored task (409 for a built-in one)")
+async def delete_task(session: SessionDep, task_id: Id) -> Response:
     await task_repository.delete_task(session, task_id=task_id)
     return Response(status_code=204)

@@ -36,7 +36,10 @@ from typing import Annotated, Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, TypeAdapter, ValidationError, ValidationInfo, field_validator
 
-FiniteFloat = Annotated[float, Field(allow_inf_nan=False)]
+from shared.schemas.numbers import JsonFiniteFloat, JsonInt64
+
+# Strict (shared.schemas.numbers): a coordinate is a JSON number, never true or "0.1"; NumPy's floats still pass.
+FiniteFloat = JsonFiniteFloat
 Point2 = tuple[FiniteFloat, FiniteFloat]
 
 #: The grid sizes a request may ask for: the thesis' "at least 50 x 50 cells" (5.7.4), as the core enforces, up to
@@ -103,9 +106,11 @@ class GeneralizeRequest(BaseModel):
     start: Point2 = Field(description="where the generated path starts")
     obstacles: list[Obstacle] = Field(default_factory=list)
     mask: ObstacleMaskSpec | None = Field(default=None, description="obstacle cells, e.g. the virtual obstacles")
-    grid: int = Field(default=50, ge=MIN_GRID, le=MAX_GRID, description="cells along the longer side of the domain")
+    grid: JsonInt64 = Field(
+        default=50, ge=MIN_GRID, le=MAX_GRID, description="cells along the longer side of the domain"
+    )
     rate: FiniteFloat | None = Field(default=None, gt=0.0, description="output samples per second; None: the core's")
-    settings: dict[str, bool | int | float | str] = Field(
+    settings: dict[str, bool | JsonInt64 | FiniteFloat | str] = Field(
         default_factory=dict, description="overrides of the core's FluidSettings, by field name"
     )
 

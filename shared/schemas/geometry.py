@@ -14,6 +14,7 @@ from shared.kinematics.transforms import (
     pose_from_transform,
     transform_from,
 )
+from shared.schemas.numbers import JsonFloat
 
 
 def _finite(values: list[float]) -> list[float]:
@@ -23,7 +24,9 @@ def _finite(values: list[float]) -> list[float]:
     return values
 
 
-FiniteVector = Annotated[list[float], AfterValidator(_finite)]
+# Strict elements: a pose or joint vector in a request body must hold numbers, not ``true`` or ``"0.1"``
+# (shared.schemas.numbers); NumPy's float scalars, from which the gateway builds its samples, still pass.
+FiniteVector = Annotated[list[JsonFloat], AfterValidator(_finite)]
 
 
 class Pose(BaseModel):

@@ -33,8 +33,9 @@ from typing import Annotated, Self
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 from shared.schemas.geometry import FiniteVector, Pose
+from shared.schemas.numbers import JsonFloat, JsonInt32
 
-Stamp = Annotated[float, Field(ge=0.0, allow_inf_nan=False, description="seconds since the Unix epoch")]
+Stamp = Annotated[JsonFloat, Field(ge=0.0, allow_inf_nan=False, description="seconds since the Unix epoch")]
 Vector3 = Annotated[FiniteVector, Field(min_length=3, max_length=3)]
 
 
@@ -142,7 +143,7 @@ class RecordingStart(BaseModel):
 class RecordingStop(BaseModel):
     model_config = ConfigDict(extra="forbid")
 
-    wait: float = Field(default=10.0, ge=0.0, le=120.0, description="s to wait until every sample is stored")
+    wait: JsonFloat = Field(default=10.0, ge=0.0, le=120.0, description="s to wait until every sample is stored")
 
 
 class ActivityAnnotation(BaseModel):
@@ -150,7 +151,7 @@ class ActivityAnnotation(BaseModel):
 
     model_config = ConfigDict(extra="forbid")
 
-    code: int
+    code: JsonInt32 = Field(description="stored in an INTEGER column: 32 bits")
     label: str = Field(default="", max_length=200)
     stamp: Stamp | None = Field(default=None, description="when the activity began; unset means now")
 

@@ -1,7 +1,7 @@
 """ORM models of the trajectory store, the SQL database that replaces the thesis' MySQL (thesis 3.4.1, 3.4.5, 5.6).
 
 The schema changes only through ``migrations/`` (revision 0001 creates these
-tables); the models mirror it for queries. Times are float seconds since the
+tables, 0002 marks the built-in tasks); the models mirror it for queries. Times are float seconds since the
 Unix epoch, the stamps every message carries, so a data set's start and its
 samples compare without a conversion.
 
@@ -28,8 +28,10 @@ Tables:
   written in the same transaction as the blocks.
 * ``tasks``, ``demonstrations``, ``primitives``, ``kb_entries``, ``scenes``,
   ``keyframe_trajectories``: ready for the skill pipeline and the planner.
-  Primitives are "stored by pointers to the original trajectory" (thesis 5.6
-  step 4, 5.7.2): a data set id, a stream and a time range of its samples.
+  A task's ``builtin`` is the key of the built-in task it stores (``knot``),
+  which makes the row read-only; null for a user's task. Primitives are
+  "stored by pointers to the original trajectory" (thesis 5.6 step 4,
+  5.7.2): a data set id, a stream and a time range of its samples.
 """
 
 from __future__ import annotations
@@ -133,6 +135,9 @@ class Task(Base):
     description: Mapped[str] = mapped_column(Text, default="")
     definition: Mapped[dict[str, Any]] = mapped_column(JSON, default=dict)
     created: Mapped[float] = mapped_column(Float)
+    # The key in builtin_tasks() of the built-in this row stores; such a row is read-only. Unique, so two
+    # racing seeders cannot store a built-in twice; null (any number of them) for a user's task.
+    builtin: Mapped[str | None] = mapped_column(String(64), nullable=True, unique=True, index=True)
 
 
 class Demonstration(Base):

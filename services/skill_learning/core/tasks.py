@@ -29,7 +29,7 @@ Choices where the thesis leaves room (each is tested):
   refer to another synced event, because synced events are copies made in a
   second pass from the events the first pass detected.
 * A synchronized tasklet (eq. 5.8) is bound by ``partner`` to a 2-D tasklet on
-  another track (the issue's reading of eq. 5.8's "not a synchronized motion
+  another track (our reading of eq. 5.8's "not a synchronized motion
   tasklet"; a linear or force partner has no trajectory worth mapping). Its
   points are mapped from the partner's points (thesis 5.7.3, 5.7.4), so the
   two run at the same time: the binding implies the partner's start and end.
@@ -69,6 +69,7 @@ from typing import Any
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
 from shared.errors import InvalidInput
+from shared.schemas.numbers import JsonFiniteFloat
 
 ID_PATTERN = r"^[A-Za-z0-9][A-Za-z0-9_.:-]{0,63}$"
 MANIPULATOR_PATTERN = r"^[A-Za-z][A-Za-z0-9_-]{0,63}$"
@@ -135,7 +136,7 @@ class Event(_Model):
 
     type: EventType
     extremum: Extremum | None = Field(default=None, description="turning_point only")
-    threshold_n: float | None = Field(default=None, allow_inf_nan=False, description="force_threshold only, N")
+    threshold_n: JsonFiniteFloat | None = Field(default=None, description="force_threshold only, N")
     ref: str | None = Field(default=None, description="synced only: id of the tasklet whose end event this is")
 
 

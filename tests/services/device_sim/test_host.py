@@ -207,3 +207,26 @@ async def test_the_endopar_cell_runs_kuka_rsi_and_leaves_the_staubli_to_simulati
         await robot.shutdown()
     finally:
         await sim.stop()
+
+
+async def test_fault_numbers_must_be_json_numbers_in_range(sim: SimulatedCell) -> None:
+    app = create_app(DeviceSimSettings())
+    app.state.cell = sim  # the lifespan is not run: the fixture's cell serves the routes
+    url = "/api/devices/arm1.controller/faults"
+    async with httpx.AsyncClient(transport=httpx.ASGITransport(app=app), base_url="http://sim") as client:
+        for field, bad in [
+            ("seed", 2**63),
+            ("seed", 2**31),
+            ("seed", True),
+            ("drop_next", "3"),
+            ("drop_next", 1.0),
+            ("delay", True),
+            ("drop_rate", "0.5"),
+        ]:
+            r = await client.patch(url, json={field: bad})
+            assert r.status_code == 422, (field, bad, r.text)
+            assert [e["loc"] for e in r.json()["detail"]] == [["body", field]], (field, bad)
+        assert sim.controllers["arm1"].faults.to_dict()["seed"] == 0  # a rejected patch changes nothing
+        # a JSON integer is a number: accepted for the float fields
+        r = await client.patch(url, json={"delay": 0, "drop_rate": 0, "seed": -7})
+        assert r.status_code == 200 and r.json()["delay"] == 0.0 and r.json()["seed"] == -7, r.text

@@ -90,6 +90,32 @@ async def test_bad_requests(client: httpx.AsyncClient) -> None:
     assert r.status_code == 422
 
 
+def _locs(r: httpx.Response) -> set[tuple[object, ...]]:
+    assert r.status_code == 422, r.text
+    return {tuple(e["loc"]) for e in r.json()["detail"]}
+
+
+async def test_numbers_in_a_body_must_be_json_numbers(client: httpx.AsyncClient) -> None:
+    n = len((await arm(client))["setpoint_js"])
+    for command in ("move_jp", "servo_jp"):
+        r = await client.post(f"/api/arms/arm1/{command}", json={"position": [False] * n})
+        assert _locs(r) == {("body", "position", j) for j in range(n)}
+        r = await client.post(f"/api/arms/arm1/{command}", json={"position": ["0.1"] * n})
+        assert _locs(r) == {("body", "position", j) for j in range(n)}
+        # JSON integers are numbers: the body is taken, and the disabled arm refuses the command
+        r = await client.post(f"/api/arms/arm1/{command}", json={"position": [0] * n})
+        assert r.status_code == 409 and r.json()["field"] == "state", r.text
+    pose = {"frame": "0", "position": [0.1, 0.0, 0.2]}
+    r = await client.post("/api/arms/arm1/move_cp", json={"pose": {**pose, "position": [True, 0.0, 0.2]}})
+    assert _locs(r) == {("body", "pose", "position", 0)}
+    r = await client.post("/api/arms/arm1/move_cp", json={"pose": pose, "jaw": "0.3"})
+    assert _locs(r) == {("body", "jaw")}
+    r = await client.post("/api/arms/arm1/move_cp", json={"pose": {**pose, "orientation": [1, 0, 0, 0]}, "jaw": 0})
+    assert r.status_code == 409, r.text
+    assert _locs(await client.post("/api/arms/arm1/jaw", json={"angle": True})) == {("body", "angle")}
+    assert _locs(await client.post("/api/online/stop", json={"wait": False})) == {("body", "wait")}
+
+
 async def test_rejected_setpoints_name_the_joint_and_move_nothing(
     sim: SimulatedCell, client: httpx.AsyncClient
 ) -> None:

@@ -307,6 +307,15 @@ async def test_the_service_serves_the_built_in_knot_task_once(service: Service) 
         pass
     r = await service.client.get("/api/tasks")
     assert [t["name"] for t in r.json()["data"]].count(KNOT_NAME) == 1
+    # and it is read-only: neither deleted nor replaced
+    (knot,) = [t for t in r.json()["data"] if t["name"] == KNOT_NAME]
+    assert knot["builtin"] == "knot"
+    r = await service.client.delete(f"/api/tasks/{knot['id']}")
+    assert r.status_code == 409 and "built-in" in r.json()["message"], r.text
+    body = {k: v for k, v in knot.items() if k not in {"id", "created", "builtin"}}
+    r = await service.client.put(f"/api/tasks/{knot['id']}", json={**body, "description": "edited"})
+    assert r.status_code == 409, r.text
+    assert (await service.client.get(f"/api/tasks/{knot['id']}")).json() == knot
 
 
 async def test_the_service_serves_the_demonstration_routes(service: Service) -> None:

@@ -164,7 +164,81 @@ async def test_seeding_is_idempotent(api: Api) -> None:
         assert await task_repository.seed_builtin_tasks(session) == []
     listing = (await api.client.get("/api/tasks")).json()
     assert listing["count"] == 1 and listing["data"][0]["name"] == KNOT_NAME
-    assert {k: v for k, v in listing["data"][0].items() if k not in {"id", "created"}} == knot()
+    assert listing["data"][0]["builtin"] == "knot"
+    assert {k: v for k, v in listing["data"][0].items() if k not in {"id", "created", "builtin"}} == knot()
+
+
+async def seeded(api: Api) -> dict[str, Any]:
+    """The stored built-in knot task, as the service seeds it."""
+    async with api.sessions() as session, session.begin():
+        await task_repository.seed_builtin_tasks(session)
+    listing = (await api.client.get("/api/tasks")).json()
+    (row,) = [t for t in listing["data"] if t["builtin"] == "knot"]
+    assert isinstance(row, dict)
+    return row
+
+
+async def test_the_built_in_task_is_read_only(api: Api) -> None:
+    c = api.client
+    row = await seeded(api)
+    task_id = row["id"]
+    r = await c.delete(f"/api/tasks/{task_id}")
+    assert r.status_code == 409, r.text
+    body = r.json()
+    assert body["error"] == "state_conflict" and body["field"] == "task_id"
+    assert "built-in" in body["message"] and f"/api/tasks/{task_id}/copy" in body["message"]
+    changed = knot()
+    changed["description"] = "mine now"
+    r = await c.put(f"/api/tasks/{task_id}", json=changed)
+    assert r.status_code == 409 and "built-in" in r.json()["message"]
+    renamed = {**knot(), "name": "knot, renamed"}
+    assert (await c.put(f"/api/tasks/{task_id}", json=renamed)).status_code == 409
+    # still there, unchanged
+    assert (await c.get(f"/api/tasks/{task_id}")).json() == row
+    assert (await c.get("/api/tasks")).json()["count"] == 1
+
+
+async def test_a_copy_of_the_built_in_task_is_editable(api: Api) -> None:
+    c = api.client
+    row = await seeded(api)
+    r = await c.post(f"/api/tasks/{row['id']}/copy")
+    assert r.status_code == 201, r.text
+    copy = r.json()
+    assert copy["name"] == f"{KNOT_NAME} (copy)" and copy["builtin"] is None and copy["id"] != row["id"]
+    assert copy["tracks"] == row["tracks"] and copy["relations"] == row["relations"]
+    second = (await c.post(f"/api/tasks/{row['id']}/copy")).json()
+    assert second["name"] == f"{KNOT_NAME} (copy 2)"
+    named = await c.post(f"/api/tasks/{row['id']}/copy", params={"name": "my knot"})
+    assert named.status_code == 201 and named.json()["name"] == "my knot"
+    assert (await c.post(f"/api/tasks/{row['id']}/copy", params={"name": "my knot"})).status_code == 409
+
+    edited = {k: v for k, v in copy.items() if k not in {"id", "created", "builtin"}}
+    edited["description"] = "mine now"
+    r = await c.put(f"/api/tasks/{copy['id']}", json=edited)
+    assert r.status_code == 200 and r.json()["description"] == "mine now"
+    assert (await c.delete(f"/api/tasks/{copy['id']}")).status_code == 204
+    assert (await c.get(f"/api/tasks/{row['id']}")).json() == row
+    assert (await c.post("/api/tasks/999999/copy")).status_code == 404
+
+
+async def test_seeding_marks_an_unchanged_earlier_seed(api: Api) -> None:
+    # Before built-ins were marked, the seeding stored the knot task as an ordinary row.
+    async with api.sessions() as session, session.begin():
+        await task_repository.create_task(session, task=knot_tying_task())
+    row = await seeded(api)
+    assert (await api.client.delete(f"/api/tasks/{row['id']}")).status_code == 409
+    assert (await api.client.get("/api/tasks")).json()["count"] == 1
+
+
+async def test_seeding_leaves_a_user_task_of_the_built_in_name_editable(api: Api) -> None:
+    c = api.client
+    edited = {**knot(), "description": "my own knot"}
+    task_id = (await c.post("/api/tasks", json=edited)).json()["id"]
+    async with api.sessions() as session, session.begin():
+        assert await task_repository.seed_builtin_tasks(session) == []
+    got = (await c.get(f"/api/tasks/{task_id}")).json()
+    assert got["builtin"] is None and got["description"] == "my own knot"
+    assert (await c.delete(f"/api/tasks/{task_id}")).status_code == 204
 
 
 async def test_schema_and_openapi(api: Api) -> None:
