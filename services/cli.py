@@ -1,6 +1,8 @@
 """The ``aramis`` command line.
 
 ``aramis up``                 start the whole system (embedded default)
+``aramis status``             where the running system answers (from its data directory)
+``aramis compose``            write docker-compose.yml from the launcher's topology
 ``aramis sim``                run the simulated cell alone (controllers, CAN devices, world)
 ``aramis bench NAME``         run a benchmark from ``bench/`` and print its lines
 ``aramis cell show [CELL]``   validate a cell configuration and print it as JSON
@@ -13,6 +15,7 @@ import argparse
 import importlib
 import json
 import logging
+import re
 import sys
 from collections.abc import Sequence
 from pathlib import Path
@@ -39,6 +42,35 @@ def _cmd_up(args: argparse.Namespace) -> int:
         extra_env["ARAMIS_FRONTEND_HOST"] = args.host
     logging.basicConfig(level=settings.log_level, format="%(asctime)s %(name)s %(levelname)s %(message)s")
     return up(settings, extra_env=extra_env)
+
+
+def _data_dir(args: argparse.Namespace) -> Path:
+    from shared.config import ServiceSettings
+
+    overrides: dict[str, object] = {} if args.data_dir is None else {"data_dir": args.data_dir}
+    return ServiceSettings(**overrides).data_dir  # type: ignore[arg-type]
+
+
+def _cmd_status(args: argparse.Namespace) -> int:
+    from shared.running import read_running
+
+    system = read_running(_data_dir(args))
+    if args.json:
+        print(system.model_dump_json(indent=2))
+    else:
+        print(system.line())
+    return 0
+
+
+def _cmd_compose(args: argparse.Namespace) -> int:
+    from services.topology import compose_yaml
+
+    text = compose_yaml()
+    if args.output is None:
+        sys.stdout.write(text)
+    else:
+        args.output.write_text(text, encoding="utf-8")
+    return 0
 
 
 def _cmd_sim(args: argparse.Namespace) -> int:
@@ -91,6 +123,15 @@ def build_parser() -> argparse.ArgumentParser:
     p_up.add_argument("--port", type=int, default=None, help="web UI port (default 8080)")
     p_up.set_defaults(func=_cmd_up)
 
+    p_status = sub.add_parser("status", help="where the running system answers: UI, services, NATS")
+    p_status.add_argument("--data-dir", type=Path, default=None, help="data directory (default: ARAMIS_DATA_DIR)")
+    p_status.add_argument("--json", action="store_true", help="print the system file as JSON")
+    p_status.set_defaults(func=_cmd_status)
+
+    p_compose = sub.add_parser("compose", help="write docker-compose.yml from the launcher's topology")
+    p_compose.add_argument("--output", type=Path, default=None, help="file to write (default: standard output)")
+    p_compose.set_defaults(func=_cmd_compose)
+
     p_sim = sub.add_parser("sim", help="run the simulated cell alone (controllers, CAN devices, world model)")
     p_sim.add_argument("--cell", default=None, help="built-in cell name or cell TOML file")
     p_sim.add_argument("--port", type=int, default=None, help="control API port (default 8090)")
@@ -113,8 +154,48 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+#: A value that begins with a minus and a digit or a point: a negative number or coordinate list.
+_NEGATIVE_VALUE = re.compile(r"^-\.?\d")
+
+
+def value_options(parser: argparse.ArgumentParser) -> set[str]:
+    """The long options of ``parser`` and its subcommands that take a value."""
+    found: set[str] = set()
+    for action in parser._actions:
+        if isinstance(action, argparse._SubParsersAction):
+            for sub in action.choices.values():
+                found |= value_options(sub)
+        elif action.option_strings and action.nargs != 0:
+            found |= {o for o in action.option_strings if o.startswith("--")}
+    return found
+
+
+def join_negative_values(argv: Sequence[str], options: set[str]) -> list[str]:
+    """``--start -0.02,0.01`` as ``--start=-0.02,0.01`` for the ``options`` that take a value.
+
+    argparse reads a token that begins with a minus as an option unless it is a
+    plain negative number, so a coordinate list such as ``-0.02,0.01`` would be
+    "expected one argument"; joined to its option it is read as typed.
+    """
+    out: list[str] = []
+    i = 0
+    while i < len(argv):
+        token = argv[i]
+        if token in options and i + 1 < len(argv) and _NEGATIVE_VALUE.match(argv[i + 1]):
+            out.append(f"{token}={argv[i + 1]}")
+            i += 2
+            continue
+        out.append(token)
+        if token == "--":
+            out.extend(argv[i + 1 :])
+            break
+        i += 1
+    return out
+
+
 def main(argv: Sequence[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
+    parser = build_parser()
+    args = parser.parse_args(join_negative_values(sys.argv[1:] if argv is None else argv, value_options(parser)))
     try:
         code: int = args.func(args)
     except AramisError as exc:

@@ -1,16 +1,30 @@
 """``aramis up``: start the whole system, one process per service.
 
-The embedded default (ARCHITECTURE.md): when no NATS URL is configured the
-launcher starts a local nats-server with JetStream under the data directory,
-then every service as ``python -m services.<name>`` with the bus URL and the
-data directory in its environment, each logging to ``<data_dir>/logs``.
-Ctrl-C or SIGTERM stops the services, then the bus. If a service dies the
-launcher stops the rest and exits non-zero: a half-running surgical cell is
-worse than a stopped one.
+The embedded default (docs/architecture.md, "Services and processes"): when no NATS URL is configured
+the launcher starts a local nats-server with JetStream under the data
+directory, then every service of :data:`services.topology.SERVICES` as
+``python -m services.<name>``, in order, with the bus URL, the data
+directory, its port and (for the frontend) the other services' addresses in
+its environment, each logging to ``<data_dir>/logs``. A port comes from
+``ARAMIS_<SERVICE>_PORT`` when set, so a second system on the same machine
+only needs other ports (and another cell file for the simulated
+controllers' and the CAN bus's ports).
+
+Once every service answers (its ready URL, and for a bus-only service its
+heartbeat on the frontend's health board) the launcher prints one line with
+the UI's URL, each service's URL and the NATS URL, and writes it to
+``<data_dir>/system.json`` (:mod:`shared.running`) for ``aramis status`` and
+the command-line clients.
+
+Ctrl-C or SIGTERM stops the services, then the bus. If a service dies, or
+does not answer within :data:`READY_TIMEOUT`, the launcher stops the rest
+and exits non-zero: a half-running surgical cell is worse than a stopped one.
 """
 
 from __future__ import annotations
 
+import functools
+import json
 import logging
 import os
 import signal
@@ -19,37 +33,23 @@ import sys
 import threading
 import time
 import urllib.request
-from dataclasses import dataclass
+from collections.abc import Callable
 from pathlib import Path
 from types import FrameType
+from typing import TextIO
 
+from services.topology import FRONTEND, SERVICES, Placement, ServiceSpec, local_placement, service_env
 from shared.bus import EmbeddedNats
 from shared.config import ServiceSettings
+from shared.running import RunningSystem, remove_running, write_running
+
+__all__ = ["READY_TIMEOUT", "SERVICES", "STOP_TIMEOUT", "ServiceSpec", "up"]
 
 log = logging.getLogger("aramis.up")
 
-
-@dataclass(frozen=True)
-class ServiceSpec:
-    name: str
-    module: str
-    #: ``(env var of the port, default port, path)`` of an HTTP URL that answers once the
-    #: service is ready; the next service starts only then.
-    ready: tuple[str, int, str] | None = None
-
-
-#: The services ``aramis up`` starts, in order.
-SERVICES: tuple[ServiceSpec, ...] = (
-    # The simulated cell first, and ready: its controllers listen before the gateway dials them.
-    ServiceSpec("device_sim", "services.device_sim", ready=("ARAMIS_DEVICE_SIM_PORT", 8090, "/api/status")),
-    ServiceSpec("robot_gateway", "services.robot_gateway"),
-    ServiceSpec("frontend", "services.frontend"),
-    ServiceSpec("skill_learning", "services.skill_learning"),
-    ServiceSpec("fluid_worker", "services.fluid_worker"),
-)
-
 STOP_TIMEOUT = 10.0
-READY_TIMEOUT = 30.0
+#: Seconds from a service's start until it must answer (the fluid worker starts a process pool).
+READY_TIMEOUT = 60.0
 
 
 class _Running:
@@ -63,7 +63,7 @@ def _start(spec: ServiceSpec, env: dict[str, str], log_dir: Path) -> _Running:
     log_path = log_dir / f"{spec.name}.log"
     with log_path.open("ab") as out:
         proc = subprocess.Popen(
-            [sys.executable, "-m", spec.module],
+            spec.command(sys.executable),
             env=env,
             stdout=out,
             stderr=subprocess.STDOUT,
@@ -73,22 +73,56 @@ def _start(spec: ServiceSpec, env: dict[str, str], log_dir: Path) -> _Running:
     return _Running(spec, proc, log_path)
 
 
-def _wait_ready(r: _Running, ready: tuple[str, int, str], env: dict[str, str], stop: threading.Event) -> bool:
-    """Wait until the service answers its ready URL; False if it died or took longer than READY_TIMEOUT."""
-    var, default, path = ready
-    url = f"http://127.0.0.1:{env.get(var, default)}{path}"
-    deadline = time.monotonic() + READY_TIMEOUT
+def _get_json(url: str) -> object | None:
+    """The JSON body at ``url`` when it answers 200, else None."""
+    try:
+        with urllib.request.urlopen(url, timeout=1.0) as response:
+            body: object = json.loads(response.read())
+            return body
+    except (OSError, ValueError):
+        return None
+
+
+def _alive_on_the_bus(placement: Placement, services: tuple[ServiceSpec, ...]) -> set[str]:
+    """The services whose heartbeats the frontend's health board shows alive."""
+    frontend = next((s for s in services if s.name == FRONTEND), None)
+    url = placement.url(frontend) if frontend is not None else None
+    health = _get_json(f"{url}/api/health") if url is not None else None
+    if not isinstance(health, dict):
+        return set()
+    return {str(e.get("service")) for e in health.get("data", []) if isinstance(e, dict) and e.get("alive")}
+
+
+def _answers(spec: ServiceSpec, placement: Placement, services: tuple[ServiceSpec, ...]) -> bool:
+    url = placement.url(spec)
+    if url is not None and spec.ready is not None:
+        return _get_json(url + spec.ready) is not None
+    if any(s.name == FRONTEND for s in services):
+        return spec.name in _alive_on_the_bus(placement, services)
+    return True  # bus-only, and no health board to ask: started is all the launcher can know
+
+
+def _not_answering(specs: list[ServiceSpec], placement: Placement, services: tuple[ServiceSpec, ...]) -> list[str]:
+    return [s.name for s in specs if not _answers(s, placement, services)]
+
+
+def _wait(
+    running: list[_Running], ready: Callable[[], list[str]], stop: threading.Event, timeout: float = READY_TIMEOUT
+) -> bool:
+    """Wait until ``ready()`` (the services not answering yet) is empty; False if one died, on timeout or stop."""
+    deadline = time.monotonic() + timeout
     while not stop.is_set():
-        if r.proc.poll() is not None:
-            log.error("%s exited with code %s before it was ready; see %s", r.spec.name, r.proc.returncode, r.log_path)
+        dead = [r for r in running if r.proc.poll() is not None]
+        if dead:
+            for r in dead:
+                log.error("%s exited with code %s; see %s", r.spec.name, r.proc.returncode, r.log_path)
             return False
-        try:
-            with urllib.request.urlopen(url, timeout=1.0):
-                return True
-        except OSError:
-            pass
+        waiting = ready()
+        if not waiting:
+            return True
         if time.monotonic() > deadline:
-            log.error("%s not ready after %.0f s (%s); see %s", r.spec.name, READY_TIMEOUT, url, r.log_path)
+            logs = ", ".join(str(r.log_path) for r in running if r.spec.name in waiting)
+            log.error("not answering after %.0f s: %s; see %s", timeout, ", ".join(waiting), logs)
             return False
         stop.wait(0.1)
     return False
@@ -108,10 +142,25 @@ def _stop(running: list[_Running]) -> None:
             r.proc.wait()
 
 
+def _ui_url(env: dict[str, str], placement: Placement, services: tuple[ServiceSpec, ...]) -> str:
+    frontend = next((s for s in services if s.name == FRONTEND), None)
+    if frontend is None:
+        return ""
+    host = env.get(frontend.host_var) or "127.0.0.1"
+    if host in {"0.0.0.0", "::", ""}:
+        host = "127.0.0.1"  # bound everywhere: this machine's own address reaches it
+    return f"http://{host}:{placement.ports[frontend.name]}/"
+
+
 def up(
-    settings: ServiceSettings, *, services: tuple[ServiceSpec, ...] = SERVICES, extra_env: dict[str, str] | None = None
+    settings: ServiceSettings,
+    *,
+    services: tuple[ServiceSpec, ...] = SERVICES,
+    extra_env: dict[str, str] | None = None,
+    out: TextIO | None = None,
 ) -> int:
-    """Run the system until interrupted; returns the process exit code."""
+    """Run the system until interrupted; returns the process exit code. The ready line goes to ``out``
+    (standard output by default)."""
     settings.ensure_dirs()
     stop = threading.Event()
 
@@ -124,30 +173,48 @@ def up(
     running: list[_Running] = []
     code = 0
     try:
+        base = dict(os.environ)
+        base.update(extra_env or {})
+        placement = local_placement(base, services)
         url = settings.nats_url
         if url is None:
             nats = EmbeddedNats(store_dir=settings.nats_store_dir, log_dir=settings.log_dir)
             nats.start()
             url = nats.url
             log.info("embedded nats-server at %s, storage %s", url, settings.nats_store_dir)
-        env = dict(os.environ)
-        env.update(extra_env or {})
-        env["ARAMIS_NATS_URL"] = url
-        env["ARAMIS_DATA_DIR"] = str(settings.data_dir)
-        env["ARAMIS_CELL"] = settings.cell
+        common = {
+            **base,
+            "ARAMIS_NATS_URL": url,
+            "ARAMIS_DATA_DIR": str(settings.data_dir),
+            "ARAMIS_CELL": settings.cell,
+        }
         for spec in services:
-            running.append(_start(spec, env, settings.log_dir))
-            if spec.ready is not None and not _wait_ready(running[-1], spec.ready, env, stop):
+            running.append(_start(spec, service_env(spec, placement, common, services=services), settings.log_dir))
+            if spec.gate and not _wait(running, functools.partial(_not_answering, [spec], placement, services), stop):
                 code = 0 if stop.is_set() else 1  # Ctrl-C while waiting is a clean stop
                 break
+        else:
+            everything = functools.partial(_not_answering, [r.spec for r in running], placement, services)
+            if _wait(running, everything, stop):
+                system = RunningSystem(
+                    pid=os.getpid(),
+                    started=time.time(),
+                    ui=_ui_url(base, placement, services),
+                    nats=url,
+                    services={s.name: placement.url(s) for s in services},
+                )
+                write_running(settings.data_dir, system)
+                print(system.line(), file=out or sys.stdout, flush=True)
+            elif not stop.is_set():
+                code = 1
         while code == 0 and not stop.wait(0.2):
             dead = [r for r in running if r.proc.poll() is not None]
             if dead:
                 for r in dead:
                     log.error("%s exited with code %s; see %s", r.spec.name, r.proc.returncode, r.log_path)
                 code = 1
-                break
     finally:
+        remove_running(settings.data_dir, os.getpid())
         _stop(running)
         if nats is not None:
             nats.stop()

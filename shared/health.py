@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import asyncio
 import os
+import socket
 import time
 from collections.abc import Callable
 
@@ -29,11 +30,13 @@ async def publish_heartbeats(
 ) -> None:
     """Publish a heartbeat every ``interval`` seconds until cancelled."""
     started = time.time()
+    host = socket.gethostname()
     subject = topics.health(service)
     while True:
         beat = ServiceHealth(
             service=service,
             pid=os.getpid(),
+            host=host,
             started=started,
             stamp=time.time(),
             status=status() if status is not None else "ok",

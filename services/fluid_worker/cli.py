@@ -12,12 +12,15 @@ line, time stamps increasing. The generated path is printed on stdout as one
 JSON object ``{"t": [...], "xy": [[x, y], ...], "warnings": [...]}``; each
 warning is also printed on stderr. The computation is the worker's own
 (:func:`services.fluid_worker.handlers.solve`), run in this process, or with
-``--bus`` sent to the fluid workers at ``ARAMIS_NATS_URL``.
+``--bus`` sent to the fluid workers of the running system: the bus at
+``ARAMIS_NATS_URL``, or else the one the system started from the data
+directory (``ARAMIS_DATA_DIR``) wrote into its ``system.json``. Values that
+begin with a minus are read as typed (``--start -0.02,0.01``).
 
 Exit codes: 0 on success, 2 for bad input (a file that cannot be read, a
 missing header, a value that is not a finite number, fewer than three
 samples, time stamps that do not increase: the message on stderr names the
-line and the column), 1 when the bus does not answer.
+line and the column), 1 when the bus does not answer or no system runs.
 """
 
 from __future__ import annotations
@@ -166,10 +169,17 @@ async def _over_bus(request: GeneralizeRequest, timeout: float) -> dict[str, Any
     from services.fluid_worker.client import request_generalize
     from shared.bus import open_bus
     from shared.config import ServiceSettings
+    from shared.errors import ConfigError, StateConflict
+    from shared.running import read_running
 
     settings = ServiceSettings()
     if not settings.nats_url:
-        raise InvalidInput("--bus needs ARAMIS_NATS_URL: the fluid workers' NATS server", field="nats_url")
+        try:
+            system = read_running(settings.data_dir)
+        except ConfigError as exc:
+            # Not bad input: the system is not running (exit 1, as when its bus does not answer).
+            raise StateConflict(f"--bus: {exc.message}; or set ARAMIS_NATS_URL", field="nats_url") from None
+        settings = settings.model_copy(update={"nats_url": system.nats})
     async with open_bus(settings, name="aramis-fluid-cli") as bus:
         result = await request_generalize(bus, request, timeout=timeout)
     return result.to_json()
@@ -221,7 +231,9 @@ def add_parser(sub: Any) -> argparse.ArgumentParser:
     )
     p_gen.add_argument("--grid", type=int, default=50, help="cells along the longer side (default 50)")
     p_gen.add_argument("--rate", type=float, default=None, help="output samples per second (default: the core's)")
-    p_gen.add_argument("--bus", action="store_true", help="send it to the fluid workers at ARAMIS_NATS_URL")
+    p_gen.add_argument(
+        "--bus", action="store_true", help="send it to the running system's fluid workers (or at ARAMIS_NATS_URL)"
+    )
     p_gen.add_argument("--timeout", type=float, default=60.0, help="s to wait for a worker with --bus (default 60)")
     p_gen.set_defaults(func=cmd_generalize)
     return p_fluid
@@ -229,9 +241,12 @@ def add_parser(sub: Any) -> argparse.ArgumentParser:
 
 def main(argv: Sequence[str] | None = None) -> int:
     """``aramis fluid ...`` on its own: ``main(["generalize", "--demo", "d.csv", "--start", "0,0"])``."""
+    from services.cli import join_negative_values, value_options
+
     parser = argparse.ArgumentParser(prog="aramis")
     add_parser(parser.add_subparsers(dest="command", required=True))
-    args = parser.parse_args(["fluid", *(argv if argv is not None else sys.argv[1:])])
+    argv = ["fluid", *(argv if argv is not None else sys.argv[1:])]
+    args = parser.parse_args(join_negative_values(argv, value_options(parser)))
     code: int = args.func(args)
     return code
 

@@ -10,6 +10,7 @@ class ServiceHealth(BaseModel):
 
     service: str = Field(min_length=1)
     pid: int = Field(ge=0)
+    host: str = Field(default="", description="host name of the process (a container's own in compose)")
     started: float = Field(ge=0.0, description="process start, seconds since the Unix epoch")
     stamp: float = Field(ge=0.0, description="time of this heartbeat")
     status: str = Field(default="ok", description="'ok' or a short reason the service is degraded")

@@ -6,11 +6,16 @@ the embedded default needs no separate step; deployments may run
 no-op. ``migrations/env.py`` drives an async engine with ``asyncio.run``, so
 the functions here are synchronous and the async forms run them in a worker
 thread.
+
+The history lives in the repository's ``migrations/``; an installed (not
+editable) copy, such as the Docker image's, names the folder in
+``ARAMIS_MIGRATIONS_DIR``.
 """
 
 from __future__ import annotations
 
 import asyncio
+import os
 from pathlib import Path
 
 from alembic import command
@@ -18,12 +23,18 @@ from alembic.config import Config
 
 REPO_ROOT = Path(__file__).resolve().parents[2]
 MIGRATIONS_DIR = REPO_ROOT / "migrations"
+MIGRATIONS_DIR_ENV = "ARAMIS_MIGRATIONS_DIR"
+
+
+def migrations_dir() -> Path:
+    """The Alembic history: ``$ARAMIS_MIGRATIONS_DIR``, or the repository's ``migrations/``."""
+    return Path(os.environ.get(MIGRATIONS_DIR_ENV) or MIGRATIONS_DIR)
 
 
 def alembic_config(url: str) -> Config:
     """An Alembic configuration for ``url`` that does not depend on the working directory."""
     cfg = Config()
-    cfg.set_main_option("script_location", str(MIGRATIONS_DIR))
+    cfg.set_main_option("script_location", str(migrations_dir()))
     cfg.set_main_option("path_separator", "os")
     # '%' would start an interpolation in the ini-style options
     cfg.set_main_option("sqlalchemy.url", url.replace("%", "%%"))

@@ -2,21 +2,44 @@
 
 from __future__ import annotations
 
+import io
 import json
 import socket
 import subprocess
 import sys
+from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
 
 from services.launcher import ServiceSpec, up
+from services.topology import SERVICES
 from shared.bus import nats_reachable
+from shared.cell import CanBusConfig, load_cell
 from shared.config import ServiceSettings
-from tests.system import REPO, get_json, running_system
+from shared.errors import ConfigError
+from shared.running import RunningSystem, read_running
+from tests.system import REPO, get_json, holding, running_system
 
 
-def test_up_starts_the_embedded_system_and_stops_it_cleanly(tmp_path: Path) -> None:
+@pytest.fixture
+def default_ports_taken() -> Iterator[list[tuple[int, int]]]:
+    """Every fixed port of the embedded default held, as a running ``./dev up`` holds them: the services'
+    HTTP ports, the built-in cell's controller ports and its CAN bus's multicast port."""
+    ports = [(socket.SOCK_STREAM, s.port) for s in SERVICES if s.port is not None]
+    for arm in load_cell("aramis").arms:
+        ports.append((socket.SOCK_STREAM, arm.controller.port))
+        if arm.controller.realtime_port is not None:
+            ports.append((socket.SOCK_DGRAM, arm.controller.realtime_port))
+    ports.append((socket.SOCK_DGRAM, CanBusConfig().port))
+    with holding(ports) as held:
+        yield held
+
+
+def test_up_starts_the_embedded_system_and_stops_it_cleanly(
+    tmp_path: Path, default_ports_taken: list[tuple[int, int]]
+) -> None:
+    assert default_ports_taken, "every default port was already taken: this test would prove nothing"
     with running_system(tmp_path, services={"frontend", "skill_learning", "device_sim", "robot_gateway"}) as system:
         bus_url = str(system.health["bus"])
         # The embedded default: a nats-server of our own, not the one on 4222.
@@ -31,7 +54,8 @@ def test_up_starts_the_embedded_system_and_stops_it_cleanly(tmp_path: Path) -> N
         sim = get_json(f"{system.url}/api/device_sim/status")
         assert sim is not None and sim["cell"] == "aramis"
         assert {"arm1.controller", "arm4.controller", "switches"} <= set(sim["devices"])  # type: ignore[arg-type]
-        with socket.create_connection(("127.0.0.1", 10001), timeout=2.0) as link:
+        arm1 = next(a for a in system.cell["arms"] if a["name"] == "arm1")
+        with socket.create_connection(("127.0.0.1", arm1["controller"]["port"]), timeout=2.0) as link:
             link.sendall(b"1;1;STATE\r")
             assert link.recv(256).startswith(b"QoK")
         # The gateway reached every simulated controller: its arms wait DISABLED, none in FAULT.
@@ -39,9 +63,28 @@ def test_up_starts_the_embedded_system_and_stops_it_cleanly(tmp_path: Path) -> N
         assert arms is not None and arms["count"] == 4
         assert {a["state"] for a in arms["data"]} == {"DISABLED"}  # type: ignore[attr-defined, index]
         assert {a["lifecycle"] for a in arms["data"]} == {"inactive"}  # type: ignore[attr-defined, index]
+        assert read_running(tmp_path).ui == f"{system.url}/"
     assert system.proc.returncode == 0
     assert not nats_reachable(bus_url)
     assert get_json(f"{system.url}/api/health") is None
+    # Stopped: the system file is gone and status says so.
+    assert not (tmp_path / "system.json").exists()
+    status = subprocess.run(
+        [sys.executable, "-m", "services.cli", "status", "--data-dir", str(tmp_path)],
+        cwd=REPO,
+        capture_output=True,
+        text=True,
+    )
+    assert status.returncode == 2 and "no running system" in status.stderr
+
+
+def test_status_refuses_a_system_file_whose_launcher_is_gone(tmp_path: Path) -> None:
+    dead = subprocess.Popen([sys.executable, "-c", "pass"])
+    dead.wait()
+    stale = RunningSystem(pid=dead.pid, started=0.0, ui="http://127.0.0.1:1/", nats="nats://127.0.0.1:1", services={})
+    (tmp_path / "system.json").write_text(stale.model_dump_json())
+    with pytest.raises(ConfigError, match="no longer running"):
+        read_running(tmp_path)
 
 
 def test_up_stops_everything_when_a_service_dies(tmp_path: Path, nats_url: str) -> None:
@@ -72,9 +115,11 @@ def test_cli_shows_a_validated_cell() -> None:
 def test_up_does_not_start_the_rest_when_a_service_never_gets_ready(tmp_path: Path, nats_url: str) -> None:
     settings = ServiceSettings(data_dir=tmp_path, nats_url=nats_url)
     services = (
-        ServiceSpec("broken", "services.no_such_service", ready=("ARAMIS_NO_SUCH_PORT", 9, "/")),
+        ServiceSpec("broken", "services.no_such_service", port=9, ready="/", gate=True),
         ServiceSpec("after", "services.no_such_service_either"),
     )
-    assert up(settings, services=services) == 1
+    out = io.StringIO()
+    assert up(settings, services=services, out=out) == 1
+    assert out.getvalue() == ""  # never ready, so no ready line
     assert "No module named" in (tmp_path / "logs" / "broken.log").read_text()
     assert not (tmp_path / "logs" / "after.log").exists()

@@ -118,3 +118,32 @@ def test_runs_as_a_module(tmp_path: Path) -> None:
         text=True,
     )
     assert out.returncode == 2 and "at least 3 needed" in out.stderr
+
+
+@pytest.mark.parametrize("entry", ["fluid", "aramis"])
+def test_coordinates_that_begin_with_a_minus_are_read_as_typed(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str], entry: str
+) -> None:
+    demo = write_csv(tmp_path / "demo.csv", *quarter_circle())
+    args = ["generalize", "--demo", str(demo), "--start", "-0.002,0.004", "--obstacle", "circle:-0.01,-0.01,0.002"]
+    if entry == "fluid":
+        code = cli.main(args)
+    else:
+        from services.cli import main as aramis_main
+
+        code = aramis_main(["fluid", *args])
+    out = capsys.readouterr()
+    assert code == 0, out.err
+    start = json.loads(out.out)["xy"][0]
+    assert start == pytest.approx([-0.002, 0.004], abs=1e-12)
+
+
+def test_bus_without_a_running_system_says_how_to_get_one(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
+    monkeypatch.setenv("ARAMIS_DATA_DIR", str(tmp_path))
+    demo = write_csv(tmp_path / "demo.csv", *quarter_circle())
+    code = cli.main(["generalize", "--demo", str(demo), "--start", "0.045,0.002", "--bus"])
+    err = capsys.readouterr().err
+    assert code == 1
+    assert "no running system" in err and "ARAMIS_NATS_URL" in err
