@@ -13,8 +13,8 @@ recording is open; then the recorder starts and the time until the data
 set is stored in SQLite is measured. ``<x>`` is recorded seconds per wall
 second; ``lost`` is published samples minus stored samples. Publishing is not
 timed (it is the gateway's work, not the recorder's). ``--master-forces``
-adds the forces rendered on the masters at 1 kHz (not part of the cell the
-issue sizes).
+adds the forces rendered on the masters at 1 kHz (not part of the full cell
+above).
 
 Read: 60 s of a master's 1 kHz pose stream written as the recorder writes
 it (0.5 s blocks), then the best of five reads of the whole minute decimated

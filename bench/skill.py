@@ -85,7 +85,7 @@ from services.skill_learning.core.pipeline import run_pipeline
 from services.skill_learning.core.tasks import Task
 from shared.errors import DemonstrationRejected
 
-TOLERANCE = 0.05  # s, the tolerance for primitive boundaries
+TOLERANCE = 0.05  # s, the tolerance for primitive boundaries (the segmentation line's 50 ms)
 TARGET_DURATION = 60.0  # s
 EXPECTED_REASON = {
     Variant.MISSING_GRIPPER_CLOSE: "no_event",

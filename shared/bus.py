@@ -1,8 +1,9 @@
 """The message bus: NATS connections and the embedded nats-server (the NATS adapter of ``shared``).
 
-ARCHITECTURE.md runs the platform two ways with one code path: the embedded
-default, where a local nats-server with JetStream keeps its storage under the
-data directory, and a deployment that names its server in ``ARAMIS_NATS_URL``.
+The platform runs two ways with one code path (docs/architecture.md,
+"Services and processes"): the embedded default, where a local nats-server
+with JetStream keeps its storage under the data directory, and a deployment
+that names its server in ``ARAMIS_NATS_URL``.
 :func:`connect` / :func:`open_bus` hide the difference from a service: with
 ``settings.nats_url`` set they connect to it, otherwise they start an
 :class:`EmbeddedNats` under ``settings.nats_store_dir`` and stop it on close.

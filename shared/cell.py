@@ -146,11 +146,9 @@ class CanBusConfig(_Model):
 
     On ``udp_multicast`` the frames stay on this machine: ``hop_limit`` (the
     multicast TTL) is 0 unless ``options`` set it. python-can's default of 1 sends
-    every frame out of the interface of the default route as well; on the
-    development machine that put the simulated cell's ~5,000 frames/s on the
-    virtual network card (5,000 more transmitted packets per 5,000 frames sent,
-    and a send that took 6-7 us instead of 2.5-3 us, measured there). A cell whose
-    simulators run on another machine sets ``options: {hop_limit: 1}``.
+    every frame out of the interface of the default route as well, which makes
+    every send slower (see docs/decisions/0004-udp-multicast-stays-on-this-host.md).
+    A cell whose simulators run on another machine sets ``options: {hop_limit: 1}``.
     """
 
     interface: str = "udp_multicast"

@@ -47,7 +47,8 @@ class ServiceSettings(BaseSettings):
         ge=0,
         le=99,
         description="SCHED_FIFO priority (1-99) for the control loops of the robot gateway and the simulated "
-        "cell, where the system allows it; 0 = ordinary scheduling (see shared.realtime before switching it on)",
+        "cell, where the system allows it; 0 = ordinary scheduling (see shared.realtime and "
+        "docs/decisions/0005-real-time-scheduling-off-by-default.md before switching it on)",
     )
 
     @field_validator("data_dir")

@@ -1,9 +1,9 @@
 """The SQL store's adapter: declarative base and async engine from settings.
 
 SQLite through aiosqlite by default (a file in the data directory),
-PostgreSQL through asyncpg in deployment (ARCHITECTURE.md). The schema changes
-only through the Alembic history in ``migrations/``; the ORM models of the
-store subclass :class:`Base`.
+PostgreSQL through asyncpg in deployment (docs/architecture.md, "The
+store"). The schema changes only through the Alembic history in
+``migrations/``; the ORM models of the store subclass :class:`Base`.
 """
 
 from __future__ import annotations

@@ -14,29 +14,20 @@ scheduler is what delays a cycle.
 * BLAS is limited to one thread once real-time is granted: OpenBLAS's worker threads spin while they wait
   for work, and the control thread waiting on a worker that ordinary scheduling has put aside spins at
   real-time priority until the kernel's real-time throttling (``sched_rt_runtime_us``, 95 % of each
-  second) stops every real-time task of the machine for the rest of the second. Seen here once the
-  throttling had set in (the kernel logged it): all arms faulted with "controller silent", most likely
-  for this reason; with one BLAS thread the same run did not fault.
+  second) stops every real-time task of the machine for the rest of the second.
 * Not permitted (no ``CAP_SYS_NICE`` and an ``RLIMIT_RTPRIO`` below the priority), or not Linux: the
   process runs on with ordinary scheduling and a warning says so and how to allow it; a control loop is
   not refused for it, it is only less punctual.
 
-Off by default (0). On the 2-core virtual machine this project is developed on, ``aramis bench gateway``
-showed no clear gain from real-time scheduling, and real-time throttling turned a spin into a 60 ms stop
-of every arm. Measure before switching it on.
+Off by default (0): on a 2-core virtual machine it showed no clear gain, and a throttled spin stops every
+arm at once. Measure before switching it on (docs/decisions/0005-real-time-scheduling-off-by-default.md).
 
 The other direction needs no privilege, :func:`yield_cpu`: the simulated cell, which stands in for
 controllers with CPUs of their own, can lower its own priority (``ARAMIS_DEVICE_SIM_NICE``), so that the
 gateway's loop waits less for a CPU. It is off by default, for what it costs: a process of the machine
 outside the project still competes at the ordinary priority and then takes the CPUs from the simulated
-devices first. On the development machine a RabbitMQ server starts an Erlang VM every minute (its port
-mapper check), which takes both cores for about 0.2 s; the simulated cell's loop then waited up to 80 ms
-of a 100 ms turn for a CPU, its drives and controllers fell silent for 60 ms, and the gateway faulted the
-arms, as it must. Over twelve ``aramis bench gateway`` runs at each setting on that machine (30 and 60 s
-windows, partly alternated), five runs at nice 10 faulted in such a burst against one at nice 0; the
-loop's waits for a CPU in its write gaps were 4-163 ms per window at nice 10 against 21-487 ms at nice 0
-(lower at nice 10 in five of six alternated pairs), and the missed cycles showed no clear difference
-(0-70 against 0-108).
+devices first, whose silence faults the arms, as it must (docs/decisions/0006-simulated-cell-at-nice-0.md
+has the measurements).
 """
 
 from __future__ import annotations

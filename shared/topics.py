@@ -1,4 +1,4 @@
-"""NATS subject names, in one place (ARCHITECTURE.md, "Conventions that hold everywhere").
+"""NATS subject names, in one place (docs/architecture.md, "Bus subjects").
 
 Every subject a service publishes or subscribes to is built here, so a rename
 is one edit and a typo is an ``AttributeError`` instead of a silent mismatch.

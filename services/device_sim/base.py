@@ -1,11 +1,11 @@
 """What every simulated device shares: an event log and the fault switches.
 
-The simulators must behave like the machines, failures included (issue: the
-simulated cell). Every device owns a :class:`Faults` record that tests and the
-control API set at run time, and an :class:`EventLog` where it writes what it
-did and, above all, what it rejected and why (a malformed datagram, a command
-in the wrong state), so that a test can ask the device what it received
-instead of trusting the client.
+The simulators must behave like the machines, failures included. Every
+device owns a :class:`Faults` record that tests and the control API set at
+run time, and an :class:`EventLog` where it writes what it did and, above
+all, what it rejected and why (a malformed datagram, a command in the wrong
+state), so that a test can ask the device what it received instead of
+trusting the client.
 """
 
 from __future__ import annotations

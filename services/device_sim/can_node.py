@@ -1,4 +1,4 @@
-"""The CAN side of a simulated device: its node on the bus, the fault switches and bus-off (issue: the simulated cell).
+"""The CAN side of a simulated device: its node on the bus, the fault switches and bus-off.
 
 :class:`SimCanNode` is the gateway's :class:`CanNode` (same bus handling, same
 dispatcher by id; the simulators of one process share one python-can bus, see

@@ -27,7 +27,7 @@ software limit switch: RSI stops with an alarm before the robot moves
 simulated joints inside the limits). Malformed, truncated or foreign
 datagrams are rejected into the event log and do not move the robot.
 
-Choices the issue leaves open:
+Choices made here:
 
 * ``IPOC`` is the controller's interpolation clock in milliseconds, as on a
   KR C: it advances by the cycle time (4 per cycle at 4 ms).

@@ -27,7 +27,8 @@ class DeviceSimSettings(ServiceSettings):
     # The simulated cell stands in for controllers with CPUs of their own. On a machine it shares with the
     # gateway, a nice above 0 puts it below the gateway's control loop (shared.realtime.yield_cpu): the
     # loop waits less for a CPU, but a burst of another process then starves the simulated devices into
-    # silences that fault the arms. Off by default; see shared.realtime for the measurements.
+    # silences that fault the arms. Off by default; docs/decisions/0006-simulated-cell-at-nice-0.md has the
+    # measurements.
     device_sim_nice: int = Field(
         default=0, ge=0, le=19, description="nice value of the simulated cell's process (0 = the default priority)"
     )

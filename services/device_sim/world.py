@@ -57,7 +57,7 @@ is drawn back along the thread to exactly its length (the thread recoils; a rest
 that pulled on nothing would store tension forever). A resting end is fixed: the stitch
 holds the anchor end, friction on the tissue the free one.
 
-Choices the issue left open:
+Choices made here:
 
 * Both ends can be grasped, so two grippers can hold the thread between them (the
   anchor end is then out of its stitch); one gripper holds one end at most.

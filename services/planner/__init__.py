@@ -1,4 +1,5 @@
 """Planner: key-frame trajectories, feasibility, preview and execution.
 
-Not implemented yet; see ARCHITECTURE.md for its role.
+Not implemented yet: the package is empty and no process runs it.
+docs/architecture.md ("Services and processes") says what it is meant for.
 """

@@ -18,7 +18,7 @@ Sources of the setpoint:
 * ``stop``: a :class:`~services.robot_gateway.core.motion.StopProfile` from the
   current setpoint and velocity (a controlled stop), then ``hold``.
 
-Choices the thesis and the issue leave open, and why:
+Choices the thesis leaves open, and why:
 
 * **Profiles advance one period per tick, not by wall time.** A move's clock is
   ``ticks since the start * period``. After a stalled loop the motion resumes

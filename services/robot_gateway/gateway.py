@@ -12,7 +12,7 @@ task; ``stop`` brings every arm to a controlled stop, leaves the real-time
 modes and shuts every interface down, so the service never exits with an arm
 moving.
 
-Choices the thesis and the issue leave open, and why:
+Choices the thesis leaves open, and why:
 
 * **One publisher task.** The control ticks never await: each tick appends
   its :class:`~shared.schemas.samples.ArmJointSample` data (and, when the

@@ -17,7 +17,7 @@ cycle, never awaiting:
 * :meth:`InstrumentChannel.step` moves the wheel setpoint towards the target
   and writes it.
 
-Choices the thesis and the issue leave open, and why:
+Choices the thesis leaves open, and why:
 
 * **Wheels are rate limited, not profiled.** Each cycle every wheel moves
   towards the wheels of the target by at most ``max_wheel_velocity * period``.

@@ -1,10 +1,10 @@
 """A stand-in for what the gateway and haptics publish, at the cell's rates (thesis 2.2, 3.4.1, 3.5).
 
-The simulated cell and the gateway are not written yet; the recorder's
-crash test and ``aramis bench recording`` need their traffic now. This
-module emits the messages they will publish, on the same subjects
-(:mod:`shared.topics`) and with the same payloads
-(:mod:`shared.schemas.samples`):
+The recorder's crash test and ``aramis bench recording`` need the traffic of
+a whole cell, masters included, without starting the simulated cell, the
+gateway or a haptics service (which is not built yet). This module emits the
+messages those publish, on the same subjects (:mod:`shared.topics`) and with
+the same payloads (:mod:`shared.schemas.samples`):
 
 * every arm at the controller rate (``arm_period``, default 3.5 ms, the fast
   MELFA cycle; thesis 3.5): one :class:`ArmJointSample` and one

@@ -27,10 +27,9 @@ How nothing is lost and nothing is stored twice:
 * On start, and after a failed commit, the recorder recreates its durable
   consumer to deliver from ``cursor + 1``. A crash between commit and ack
   therefore redelivers nothing already stored, and a crash before the commit
-  redelivers everything not stored. (Keeping the old consumer and its
-  pending redeliveries would not do: JetStream hands a new subscriber the
-  next *new* messages first and redelivers the dead one's after ``ack_wait``,
-  and an AckAll of a new message would acknowledge the old ones unseen.)
+  redelivers everything not stored. (Keeping the old consumer would not do:
+  an AckAll of a new message would acknowledge its pending redeliveries
+  unseen; see docs/decisions/0012-recorder-resumes-from-its-cursor.md.)
   Within one run messages arrive in stream order, so a sequence at or below
   the last one seen is a redelivery and is skipped.
 * The stream keeps messages by age and size (``max_age``, ``max_bytes``), not

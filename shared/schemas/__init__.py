@@ -1,6 +1,6 @@
 """Pydantic models of the messages and API bodies every service shares.
 
-SI units throughout; every pose names its frame (ARCHITECTURE.md).
+SI units throughout; every pose names its frame (docs/architecture.md, "Frames and units").
 """
 
 from shared.schemas.geometry import JointState, Pose

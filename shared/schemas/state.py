@@ -1,4 +1,4 @@
-"""CRTK operating states of a manipulator (ARCHITECTURE.md, CRTK vocabulary)."""
+"""CRTK operating states of a manipulator (docs/conventions.md, "CRTK vocabulary")."""
 
 from __future__ import annotations
 

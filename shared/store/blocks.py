@@ -6,8 +6,9 @@ At the full rate of the cell (four arms at the controller rate, two masters at
 1 kHz, four force amplifiers at 1220 values/s) that is about 10,000 rows and
 60,000 numbers a second, so the store keeps one row per *block*: the samples
 of one stream over a stretch of time, as one compressed array (see
-:mod:`shared.store.models`). This module is the pure NumPy half of that
-layout; it knows nothing about SQL.
+:mod:`shared.store.models` and
+docs/decisions/0013-sample-blocks-instead-of-a-row-per-sample.md). This
+module is the pure NumPy half of that layout; it knows nothing about SQL.
 
 Block format (version 1)::
 

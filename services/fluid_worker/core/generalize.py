@@ -19,13 +19,10 @@ the demonstration and tracing a particle released at the start:
    ``U L / nu`` in these units. The thesis fixes no value, only "low enough to
    suppress small vortices" (5.8). The default 60 makes the cell Reynolds
    number about 1 at the mean speed on a 50-cell grid (viscosity dominates at
-   the scale of the stirring, no eddies form); on a half circle, a loop and a
-   circle on the path, 30, 45, 60 and 100 gave the same quality within
-   1 mm in a 0.2 m domain, and lower values only cost time steps (the viscous
-   limit of the time step scales with the Reynolds number). With the group's
-   sink (item 5) the bench's own / offset / final (mm) were 0.049 / 0.070 /
-   0.134 at 30, 0.049 / 0.070 / 0.123 at 60 and 0.050 / 0.072 / 0.109 at 120,
-   in a median 348, 181 and 98 ms; 60 stays, the lower side of equal quality.
+   the scale of the stirring, no eddies form); values from 30 to 120 gave the
+   same quality, and lower values only cost time steps (the viscous limit of
+   the time step scales with the Reynolds number); see
+   docs/decisions/0008-fluid-reynolds-number-60.md.
 3. **Spline and arc length.** The demonstration is a cubic spline ``S(t)`` over
    its own timestamps, so ``S'(t)`` is the demonstrated velocity (the thesis
    stores the speed as a feature; the spline over time carries it). Arc length
@@ -57,64 +54,29 @@ the demonstration and tracing a particle released at the start:
    preset velocity towards the path (per cell of distance); it is off by
    default because in tests it made offset starts worse: the fluid is
    incompressible, and the projection turns a converging preset into a jet
-   that pushes fluid away elsewhere (with the group's sink of item 5 on, 0.5
-   gave 0.056 / 0.074 / 0.128 against 0.049 / 0.070 / 0.123, the bench's own /
-   offset / final in mm). ``group_lead`` traded shape for timing before the
-   group had its sink: on ten LASA shapes 0 (the group wholly behind the
-   demonstrated position) gave a mean distance from the shape of 0.32 mm
-   against 0.59 mm for the default 0.2, but on a half circle the particle ran
-   5 cells ahead of the demonstrated timing at mid-time against 2 cells, and a
-   loop started off the path pulled back less (mean distance over the second
-   half 0.62 against 0.35 of the start's offset). With the sink the sink sets
-   the timing and the choice hardly matters (bench, 30 shapes: 0 gave 0.047 /
-   0.067 / 0.120, 0.5 gave 0.053 / 0.077 / 0.121); 0.2 stays.
+   that pushes fluid away elsewhere. With the group's sink (item 5) setting
+   the timing, the choice of ``group_lead`` hardly matters; 0.2 stays (both:
+   docs/decisions/0010-no-pull-and-group-lead-0-2.md).
 5. **The group's sink.** An incompressible flow cannot converge onto a line,
    only towards a sink, so the stirred fluid alone carries a particle started
-   off the path along beside it (bench: offset 1.58 mm, five times the DMP's
-   0.31 mm, for a start 5 % of the extent, about 2 mm, off). The group
-   therefore drains the fluid where it stirs: a sink of the same form as the
-   end's outflow (below: ``sink_cells`` wide, density by overlap, momentum
-   removed with the fluid) rides at the demonstrated position ``S(t)``, of
-   strength ``group_sink`` times the mean demonstrated speed across its
-   block's perimeter, faded out with the stirring while the end's outflow is
-   faded in, and balanced, like the outflow, by inflow through the walls. The
-   particle falls into the moving sink and rides in it about a quarter of a
-   cell behind its centre (measured on the S shape: the projection leaves the
-   fluid at ``S(t)`` at about 60 % of the preset speed, the sink's inflow
-   makes up the rest), so the sink also holds the particle to the
-   demonstrated timing: on the half circle it is 0.03 cells from the
-   demonstrated mid-time position (2 cells without the sink), and the loop
-   started 2.9 cells off the path keeps a mean distance of 0.005 of that
-   offset over its second half (0.35 without). Near obstacles the sink fades
-   out, linearly from full strength ``group_sink_fade`` cells beyond
+   off the path along beside it. The group therefore drains the fluid where it
+   stirs: a sink of the same form as the end's outflow (below: ``sink_cells``
+   wide, density by overlap, momentum removed with the fluid) rides at the
+   demonstrated position ``S(t)``, of strength ``group_sink`` times the mean
+   demonstrated speed across its block's perimeter, faded out with the stirring
+   while the end's outflow is faded in, and balanced, like the outflow, by
+   inflow through the walls. The particle falls into the moving sink and rides
+   in it about a quarter of a cell behind its centre, so the sink also holds
+   the particle to the demonstrated timing. Near obstacles the sink fades out,
+   linearly from full strength ``group_sink_fade`` cells beyond
    ``clearance + 1`` cells from the nearest obstacle cell or wall to 0 at
    ``clearance + 1``: where a detour turns back round the tip of a thin wall
-   the sink on the far side pulls the particle onto the wall, where the
-   no-slip condition holds it for good (the mask case of the tests). Bench
-   (30 LASA shapes, 50 x 50 cells, own / offset / final in mm; the DMP 0.053 /
-   0.309 / 0.009): no sink 0.422 / 1.579 / 0.146, ``group_sink`` 0.5: 0.066 /
-   0.142 / 0.115, 1: 0.051 / 0.091 / 0.118, 2 (default): 0.049 / 0.070 /
-   0.123, 3: 0.051 / 0.066 / 0.127, 4: 0.053 / 0.065 / 0.129; a generalization
-   takes about 15 % longer (the sink's weights each step). What is left of ``own`` is mostly the
-   sampling of the data, not the path: DTW pairs samples, the demonstrations
-   are sampled 0.1-0.2 mm apart at speed, and a path exact in shape but half a
-   sample late scores 0.044 mm (a quarter sample 0.022 mm), while the DMP runs
-   on the demonstration's own time grid; the fluid's mean distance from the
-   demonstrated polyline is about 0.04 cells (0.04 mm on the S shape).
-   Tried with the sink and not kept: ``group_size`` 4-6 gave 0.041-0.044 /
-   0.062-0.064 / 0.119-0.125, but the shorter group no longer carries the
-   fluid round the mask case's U-turn and the particle stalls on the wall (8
-   does, the thesis' longer stirring path); ``stir_radius`` 2 and 1.5: 0.053 /
-   0.074 / 0.163 and 0.074 / 0.087 / 0.237; ``sink_cells`` 1 and 3 (both
-   sinks): 0.067 / 0.099 / 0.118 and 0.106 / 0.129 / 0.346; ``arrive_tol``
-   0.1: 0.075 / 0.090 / 0.259 (the particle does not settle closer to the end
-   and drifts until the stall test stops it); the preset velocities scaled by
-   1.25 or 1.5 to make up the projection's deficit: own 0.046 and 0.047 (the
-   lag shrinks, the sampling floor stays); detours traversed at the replaced
-   part's speed instead of in its time: the particle still stalled on the
-   mask case's wall. A 75 or 100 cell grid gave own 0.038 and 0.029 against
-   0.060 at 50 on six shapes (Angle, GShape, Sshape, Worm, Sharpc, NShape), at
-   1.4 s and 3.9 s per primitive; the bench stays on 50.
+   the sink on the far side pulls the particle onto the wall, where the no-slip
+   condition holds it for good (the mask case of the tests). The bench's
+   numbers for each ``group_sink``, and the settings tried with the sink and
+   not kept (``group_size``, ``stir_radius``, ``sink_cells``, ``arrive_tol``,
+   scaled presets, finer grids), are in
+   docs/decisions/0009-sink-riding-with-the-stirring-group.md.
 6. **Outflow (5.8).** At the end point a block of about ``sink_cells x sink_cells``
    fluid cells is a mass sink (``div u = s < 0`` there); its strength is faded
    in by a sigmoid centred at ``outflow_centre`` times the demonstrated

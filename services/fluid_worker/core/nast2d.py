@@ -53,13 +53,9 @@ Pressure solvers (``SolverSettings.pressure``):
   one cell per such region is pinned to 0 (its equation follows from the others
   when the right-hand side is consistent).
 
-Which is faster, measured on the 2-core development machine (time.perf_counter around whole calls, BLAS on one
-thread, median of 7 runs after a warm-up, numba kernels, other jobs sharing the cores): ``generalize`` on a 50 x 50
-grid (about 650 steps) took 260-320 ms with ``"splu"`` and 840-1360 ms with ``"sor"`` in two sessions; the cavity on
-64 x 64 cells (4155 steps) 1.8-1.9 s and 2.2-2.3 s.
-The factorization wins because it is built once per obstacle set, while SOR, even warm-started, took 25 sweeps per
-step on average in the cavity and ran into ``itermax`` = 100 on every step of the generalization (its absolute
-``eps`` = 1e-3 is not reached there), so it is also the less accurate one; ``"splu"`` is the default.
+``"splu"`` is the default: the factorization is built once per obstacle set, while SOR, even warm-started, runs
+into ``itermax`` on every step of the generalization without reaching its absolute ``eps``, so it is both slower
+and less accurate there (the timings: docs/decisions/0007-splu-pressure-solver.md).
 
 Backends: ``"numpy"`` is the vectorized reference; ``"fast"`` runs the same
 steps as compiled loops (:mod:`services.fluid_worker.core._numba`) when numba is

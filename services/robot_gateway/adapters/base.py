@@ -1,4 +1,4 @@
-"""The hardware ports every adapter implements (CONVENTIONS.md: hardware is a port).
+"""The hardware ports every adapter implements (docs/conventions.md, "Hardware is a port").
 
 A device is driven through a small lifecycle, as in ros2_control's hardware
 interfaces: ``configure`` (open the connection, check the controller answers),

@@ -13,29 +13,25 @@ id. The first :meth:`CanNode.open` creates the bus, the last
 :meth:`CanNode.close` shuts it down. The reader takes each frame from the bus
 once and hands it to every node that subscribes to its id (several may: a
 simulator and an adapter in one process); error frames go to every node. On
-``udp_multicast`` every socket receives every frame, so one socket per node made
-a process of seven nodes decode each frame seven times.
+``udp_multicast`` every socket receives every frame, so one socket per node
+would decode each frame once per node (see
+docs/decisions/0001-one-can-bus-per-process.md).
 
 Reading: the bus's file descriptor is watched with ``loop.add_reader`` and every
 wake-up drains the bus until it is empty. Not a bounded batch per wake-up: on
-``udp_multicast`` a process also reads its own frames (~5,000 frames/s reach
-each process of the simulated cell, most of them the amplifiers'), so at 64
-frames per turn of the loop, turns longer than ~13 ms fall behind, and a
-backlog that grows delays a drive's commands towards its 100 ms watchdog.
-Draining a backlog of ~300 frames after a stall costs ~1.5 ms on the wire
-below. An interface without a file descriptor is read by a thread that passes
-frames to the loop with ``call_soon_threadsafe``. On ``udp_multicast`` the
-receive buffer of the socket is raised to 4 MiB: the default holds only about
-256 frames, less than a burst of the force amplifier while the loop is busy
-elsewhere.
+``udp_multicast`` a process also reads its own frames, so a bounded batch falls
+behind when the loop's turns are long, and a backlog that grows delays a drive's
+commands towards its 100 ms watchdog (same decision file). An interface
+without a file descriptor is read by a thread that passes frames to the loop
+with ``call_soon_threadsafe``. On ``udp_multicast`` the receive buffer of the socket
+is raised to 4 MiB, so that a burst of the force amplifiers fits while the loop
+is busy elsewhere.
 
 ``udp_multicast`` datagrams are read and written by :class:`_UdpMulticastWire`
 on the bus's own socket, in python-can's format (a msgpack map of the message's
-fields), instead of through ``Bus.recv`` and ``Bus.send``: python-can's path
-costs ~11 us per received frame (a ``select`` before each ``recvmsg``, a checked
-``Message``) and ~22 us per sent one, the wire ~4 us and ~18 us (most of it the
-kernel's multicast delivery), timed on the development machine, where the
-amplifiers' ~3,700 frames/s pass through the gateway and the simulated cell.
+fields), instead of through ``Bus.recv`` and ``Bus.send``, whose per-frame
+``select`` and checked ``Message`` cost more than the wire itself (see
+docs/decisions/0002-udp-multicast-frames-on-the-bus-socket.md).
 Other python-can tools on the group (``can.viewer``, ``can.logger``) read and
 write the same datagrams. A bus with python-can's ``fd`` option stays on
 python-can's path (a :class:`Frame` is a classic frame).

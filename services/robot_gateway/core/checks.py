@@ -7,9 +7,9 @@ teleoperation mapping), :class:`SetpointGuard` judges it against the joint
 limits and against the two previous setpoints, and answers ``None`` (send it) or
 a :class:`Rejection` (do not send it, and say why). It never raises for a bad
 setpoint: the control loop turns a rejection into an event at its edge
-(CONVENTIONS.md, hot loops return status codes).
+(docs/conventions.md, "Errors": hot loops return status codes).
 
-Choices the thesis and the issue leave open:
+Choices the thesis leaves open:
 
 * The guard judges the *discrete* motion it is about to command: the velocity
   of one cycle ``(q - q_prev) / dt`` and the acceleration

@@ -9,7 +9,7 @@ the per-joint limits allow, every joint starting and ending together.
 :class:`StopProfile` brings a moving arm to rest with power on (a category 2
 stop, IEC 60204-1), every joint ending together.
 
-Choices the thesis and the issue leave open, and why:
+Choices the thesis leaves open, and why:
 
 * Duration of a move. Each joint alone needs the time-optimal trapezoid (or
   triangle) time ``T_i = D/v + v/a`` if ``D >= v²/a``, else ``2 sqrt(D/a)``,

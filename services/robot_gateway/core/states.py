@@ -1,4 +1,4 @@
-"""The CRTK operating state of one arm (thesis 3.1, 3.5; CRTK vocabulary in ARCHITECTURE.md).
+"""The CRTK operating state of one arm (thesis 3.1, 3.5; CRTK vocabulary in docs/conventions.md).
 
 Each manipulator the gateway drives has one :class:`ArmStateMachine`. It knows
 the operating state (:class:`~shared.schemas.state.OperatingState`: DISABLED,
@@ -16,7 +16,7 @@ and the state.
        |  +-------------------disable---------+
        +--reset-- FAULT <--to_fault-- (any state)
 
-Choices the issue leaves open, and why:
+Choices made here, and why:
 
 * A fault is latched: ``to_fault`` on an arm already in FAULT keeps the first
   reason (the cause, not its consequences), and only ``reset`` leaves FAULT.

@@ -115,7 +115,7 @@ from shared.errors import InvalidInput
 FloatArray = npt.NDArray[np.float64]
 BoolArray = npt.NDArray[np.bool_]
 
-SAMPLE_PERIOD = 0.003  # s, the gateway's cycle (ARCHITECTURE: setpoints every 3 ms)
+SAMPLE_PERIOD = 0.003  # s, the gateway's cycle (docs/architecture.md: setpoints every 3 ms)
 WORK_POINT = (0.0, 0.93, 0.0)  # m, frame 0: 3 cm above where the thread leaves the tissue
 TRACKS = ("right", "left", "assistant")
 SYNC_GAIN = 0.5  # left displacement per right displacement during the winding

@@ -20,12 +20,11 @@ How it is done here (the thesis names the method, not its parameters):
   bumps sum to 1, a smooth blend of their residuals). The result passes
   through every event point exactly (the knots are also copied over, so they
   are bitwise the input) and is C² wherever the spline is. Why local: an
-  event point carries the tremor and noise of its sample (up to 0.2 mm
-  here); an interpolant of the residuals over the whole knot sequence (a
-  spline or PCHIP through r_k) would carry that offset along whole segments
-  of several seconds, and measured, it undid most of the smoothing (RMS
-  distance to the clean path 0.12 mm against 0.02 mm without pinning); the
-  bump confines it to ``pin_width`` around the event.
+  event point carries the tremor and noise of its sample; an interpolant of
+  the residuals over the whole knot sequence (a spline or PCHIP through r_k)
+  would carry that offset along whole segments of several seconds and undid
+  most of the smoothing, while the bump confines it to ``pin_width`` around
+  the event (docs/decisions/0011-event-points-pinned-locally.md).
 * λ from a cut-off frequency. For samples dt apart the smoothing spline acts
   as the filter H(f) = 1 / (1 + λ dt (2πf)⁴) (the continuous limit of the
   penalised least squares), so λ = 1 / (dt (2π f_c)⁴) puts the half-gain at
