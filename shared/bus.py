@@ -663,6 +663,10 @@ async def _connect_client(url: str, *, name: str, connect_timeout: float) -> Cli
         logger.warning("NATS (%s, %s): %s", name, shown, exc or type(exc).__name__)
 
     async def on_disconnected() -> None:
+        # A close or drain this process asked for also ends in this callback; only a lost server is news.
+        if nc.is_closed or nc.is_draining:
+            logger.debug("NATS (%s): closed the connection to %s", name, shown)
+            return
         logger.warning("NATS (%s): disconnected from %s", name, shown)
 
     async def on_reconnected() -> None:
