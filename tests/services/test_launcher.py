@@ -23,23 +23,22 @@ from tests.system import REPO, get_json, holding, running_system
 
 
 @pytest.fixture
-def default_ports_taken() -> Iterator[list[tuple[int, int]]]:
-    """Every fixed port of the embedded default held, as a running ``./dev up`` holds them: the services'
-    HTTP ports, the built-in cell's controller ports and its CAN bus's multicast port."""
+def default_ports_taken() -> Iterator[None]:
+    """Every fixed port of the embedded default taken, as a running ``./dev up`` takes them: the services'
+    HTTP ports, the built-in cell's controller ports and its CAN bus's multicast port. Those still free are
+    held for the test; the others are taken already (by a running system beside the suite, say)."""
     ports = [(socket.SOCK_STREAM, s.port) for s in SERVICES if s.port is not None]
     for arm in load_cell("aramis").arms:
         ports.append((socket.SOCK_STREAM, arm.controller.port))
         if arm.controller.realtime_port is not None:
             ports.append((socket.SOCK_DGRAM, arm.controller.realtime_port))
     ports.append((socket.SOCK_DGRAM, CanBusConfig().port))
-    with holding(ports) as held:
-        yield held
+    with holding(ports):
+        yield
 
 
-def test_up_starts_the_embedded_system_and_stops_it_cleanly(
-    tmp_path: Path, default_ports_taken: list[tuple[int, int]]
-) -> None:
-    assert default_ports_taken, "every default port was already taken: this test would prove nothing"
+@pytest.mark.usefixtures("default_ports_taken")
+def test_up_starts_the_embedded_system_and_stops_it_cleanly(tmp_path: Path) -> None:
     with running_system(tmp_path, services={"frontend", "skill_learning", "device_sim", "robot_gateway"}) as system:
         bus_url = str(system.health["bus"])
         # The embedded default: a nats-server of our own, not the one on 4222.
