@@ -27,7 +27,11 @@ from pathlib import Path
 import pytest
 import yaml
 
+from services.cli import build_parser, join_negative_values, value_options
+from services.fluid_worker.cli import build_request
+from services.fluid_worker.handlers import solve
 from services.healthcheck import heartbeat_seen
+from services.healthcheck import main as healthcheck_main
 from services.topology import (
     COMPOSE_COMMON_ENV,
     FRONTEND,
@@ -241,25 +245,24 @@ def test_fluid_generalize_over_the_bus_finds_the_running_system(system: System, 
         [sys.executable, "-m", "services.cli", *args], cwd=REPO, env=env, capture_output=True, text=True, timeout=120
     )
     assert out.returncode == 0, out.stderr
-    local = subprocess.run(
-        [sys.executable, "-m", "services.cli", *args[:-1]], cwd=REPO, env=env, capture_output=True, text=True
-    )
-    assert local.returncode == 0, local.stderr
-    assert json.loads(out.stdout) == json.loads(local.stdout)
+    # The same request solved here, by the worker's own function.
+    parsed = build_parser().parse_args(join_negative_values(args[:-1], value_options(build_parser())))
+    assert json.loads(out.stdout) == json.loads(json.dumps(solve(build_request(parsed)).to_json()))
 
 
-def test_the_container_health_check_sees_each_service_serve(system: System) -> None:
-    env = {k: v for k, v in os.environ.items() if not k.startswith("ARAMIS_")}
-    env.update({s.port_var: str(system.ports[s.name]) for s in SERVICES if s.port is not None})
-    env["ARAMIS_NATS_URL"] = str(system.health["bus"])
+def test_the_container_health_check_sees_each_service_serve(system: System, monkeypatch: pytest.MonkeyPatch) -> None:
     for spec in SERVICES:
-        check = [sys.executable, "-m", "services.healthcheck", spec.name]
-        out = subprocess.run(check, cwd=REPO, env=env, capture_output=True, text=True, timeout=30)
-        assert out.returncode == 0, (spec.name, out.stderr)
-    # Nothing serves there: unhealthy, for an HTTP service and for a bus-only one alike.
-    env[SERVICES[0].port_var] = str(free_port())
-    out = subprocess.run([sys.executable, "-m", "services.healthcheck", SERVICES[0].name], cwd=REPO, env=env)
-    assert out.returncode == 1
+        if spec.port is not None:
+            monkeypatch.setenv(spec.port_var, str(system.ports[spec.name]))
+    monkeypatch.setenv("ARAMIS_NATS_URL", str(system.health["bus"]))
+    for spec in SERVICES:
+        assert healthcheck_main([spec.name]) == 0, spec.name
+    # Nothing serves there: unhealthy.
+    monkeypatch.setenv(SERVICES[0].port_var, str(free_port()))
+    assert healthcheck_main([SERVICES[0].name]) == 1
+    # As a module, the way the container runs it.
+    out = subprocess.run([sys.executable, "-m", "services.healthcheck", SERVICES[1].name], cwd=REPO, timeout=30)
+    assert out.returncode == 0
 
 
 async def test_a_bus_only_service_is_healthy_only_on_its_own_hosts_heartbeat(
