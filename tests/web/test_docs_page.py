@@ -6,54 +6,26 @@ which serves the page and Swagger UI's assets itself and the document
 rewritten for the door. Swagger UI renders an operation (``opblock``) only
 once its script ran and the document loaded, so finding the operations in
 the DOM shows both came from the frontend's origin.
-
-Skipped, with the reason, where no Chromium is installed (Debian: ``apt-get
-install chromium``); set ``ARAMIS_CHROMIUM`` to use another binary.
 """
 
 from __future__ import annotations
 
-import os
 import re
-import shutil
-import subprocess
 from pathlib import Path
-
-import pytest
 
 from services.device_sim.main import create_app as create_sim
 from services.device_sim.settings import DeviceSimSettings
 from services.frontend.main import create_app as create_frontend
 from services.frontend.settings import FrontendSettings
 from tests.services.serving import serving
+from tests.web.browser import dump_dom, needs_chromium
 
-CHROMIUM = os.environ.get("ARAMIS_CHROMIUM") or shutil.which("chromium") or shutil.which("chromium-browser")
-pytestmark = pytest.mark.skipif(CHROMIUM is None, reason="no Chromium found (apt-get install chromium)")
+pytestmark = needs_chromium
 
 
 def _dom(url: str, profile: Path) -> str:
-    assert CHROMIUM is not None
-    return subprocess.run(
-        [
-            CHROMIUM,
-            "--headless",
-            "--no-sandbox",
-            "--disable-gpu",
-            "--disable-quic",
-            "--no-first-run",
-            "--disable-background-networking",
-            "--disable-component-update",
-            "--disable-sync",
-            f"--user-data-dir={profile}",
-            # Let the page fetch its script and the document and render before the DOM is dumped.
-            "--virtual-time-budget=10000",
-            "--dump-dom",
-            url,
-        ],
-        capture_output=True,
-        text=True,
-        timeout=90,
-    ).stdout
+    # Let the page fetch its script and the document and render before the DOM is dumped.
+    return dump_dom(url, profile, budget_ms=10000)
 
 
 def test_a_services_docs_render_through_the_frontend(tmp_path: Path, nats_url: str) -> None:
