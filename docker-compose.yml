@@ -59,10 +59,11 @@ services:
         condition: service_healthy
     healthcheck:
       test: [CMD, python, -m, services.healthcheck, device_sim]
-      interval: 5s
-      timeout: 3s
-      retries: 12
-      start_period: 20s
+      interval: 30s
+      timeout: 10s
+      retries: 3
+      start_period: 60s
+      start_interval: 2s
     restart: unless-stopped
   robot_gateway:
     image: aramis:0.1.0
@@ -81,12 +82,14 @@ services:
         condition: service_healthy
       device_sim:
         condition: service_healthy
+        restart: true
     healthcheck:
       test: [CMD, python, -m, services.healthcheck, robot_gateway]
-      interval: 5s
-      timeout: 3s
-      retries: 12
-      start_period: 20s
+      interval: 30s
+      timeout: 10s
+      retries: 3
+      start_period: 60s
+      start_interval: 2s
     restart: unless-stopped
     network_mode: service:device_sim
   frontend:
@@ -111,10 +114,11 @@ services:
         condition: service_started
     healthcheck:
       test: [CMD, python, -m, services.healthcheck, frontend]
-      interval: 5s
-      timeout: 3s
-      retries: 12
-      start_period: 20s
+      interval: 30s
+      timeout: 10s
+      retries: 3
+      start_period: 60s
+      start_interval: 2s
     restart: unless-stopped
     ports: ['8080:8080']
   skill_learning:
@@ -138,10 +142,11 @@ services:
         condition: service_started
     healthcheck:
       test: [CMD, python, -m, services.healthcheck, skill_learning]
-      interval: 5s
-      timeout: 3s
-      retries: 12
-      start_period: 20s
+      interval: 30s
+      timeout: 10s
+      retries: 3
+      start_period: 60s
+      start_interval: 2s
     restart: unless-stopped
   fluid_worker:
     image: aramis:0.1.0
@@ -160,10 +165,11 @@ services:
         condition: service_started
     healthcheck:
       test: [CMD, python, -m, services.healthcheck, fluid_worker]
-      interval: 5s
-      timeout: 3s
-      retries: 12
-      start_period: 20s
+      interval: 30s
+      timeout: 10s
+      retries: 3
+      start_period: 60s
+      start_interval: 2s
     restart: unless-stopped
 volumes:
   nats-data: {}

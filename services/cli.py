@@ -52,9 +52,15 @@ def _data_dir(args: argparse.Namespace) -> Path:
 
 
 def _cmd_status(args: argparse.Namespace) -> int:
+    from shared.errors import ConfigError
     from shared.running import read_running
 
-    system = read_running(_data_dir(args))
+    try:
+        system = read_running(_data_dir(args))
+    except ConfigError as exc:
+        # Not bad input: no system runs (exit 1, as the fluid client's --bus).
+        print(f"error: {exc.message}", file=sys.stderr)
+        return 1
     if args.json:
         print(system.model_dump_json(indent=2))
     else:

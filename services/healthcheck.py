@@ -1,10 +1,13 @@
 """``python -m services.healthcheck NAME``: exit 0 when service NAME of this host serves, 1 otherwise.
 
-The container health check of docker-compose.yml (:mod:`services.topology`):
-a service with an HTTP API must answer its ready URL on this host with 200;
-a bus-only service (the fluid worker) must have published a heartbeat from
-this host (its container's host name) within the last few heartbeat
-intervals, so that a replica elsewhere cannot vouch for a stuck one.
+The container health check of docker-compose.yml (:mod:`services.topology`),
+and the probe the launcher waits on (:func:`http_answers`): a service with an
+HTTP API must answer its ready URL, at the address and port its environment
+gives, with 200; a bus-only service (the fluid worker) must publish a
+heartbeat from this host (its container's host name) within the interval
+after which the health board counts it dead, so that a replica elsewhere
+cannot vouch for a stuck one. The bus is imported only for that case: the
+check runs every few seconds in every container.
 """
 
 from __future__ import annotations
@@ -14,30 +17,38 @@ import os
 import socket
 import sys
 import urllib.request
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 
-from services.topology import ServiceSpec, service
-from shared import topics
-from shared.bus import open_bus
-from shared.config import ServiceSettings
-from shared.health import HEARTBEAT_INTERVAL, STALE_AFTER
-from shared.schemas.health import ServiceHealth
+from services.topology import ServiceSpec, local_placement, service
 
+#: Seconds an HTTP probe waits for its answer.
 TIMEOUT = 2.5
 
 
-def http_ok(spec: ServiceSpec, environ: dict[str, str]) -> bool:
-    """Whether ``spec``'s ready URL answers 200 on this host, at the port its environment gives."""
-    port = environ.get(spec.port_var) or str(spec.port)
+def http_answers(url: str, timeout: float = TIMEOUT) -> bool:
+    """Whether ``url`` answers 200."""
     try:
-        with urllib.request.urlopen(f"http://127.0.0.1:{port}{spec.ready}", timeout=TIMEOUT) as response:
+        with urllib.request.urlopen(url, timeout=timeout) as response:
             return bool(response.status == 200)
-    except OSError:
+    except (OSError, ValueError):
         return False
 
 
-async def heartbeat_seen(name: str, *, host: str, wait: float = STALE_AFTER * HEARTBEAT_INTERVAL) -> bool:
-    """Whether a heartbeat of ``name`` from ``host`` arrives within ``wait`` seconds."""
+def http_ok(spec: ServiceSpec, environ: Mapping[str, str]) -> bool:
+    """Whether ``spec``'s ready URL answers 200 where its environment places it."""
+    url = local_placement(environ, (spec,)).url(spec)
+    return url is not None and spec.ready is not None and http_answers(url + spec.ready)
+
+
+async def heartbeat_seen(name: str, *, host: str, wait: float | None = None) -> bool:
+    """Whether a heartbeat of ``name`` from ``host`` arrives within ``wait`` seconds (default: until the
+    health board would count the service dead)."""
+    from shared import topics
+    from shared.bus import open_bus
+    from shared.config import ServiceSettings
+    from shared.health import HEARTBEAT_INTERVAL, STALE_AFTER
+    from shared.schemas.health import ServiceHealth
+
     seen = asyncio.Event()
 
     async def on_beat(beat: ServiceHealth) -> None:
@@ -51,7 +62,7 @@ async def heartbeat_seen(name: str, *, host: str, wait: float = STALE_AFTER * HE
     async with open_bus(settings, name=f"healthcheck-{name}") as bus:
         await bus.subscribe_model(topics.health(name), ServiceHealth, on_beat)
         try:
-            async with asyncio.timeout(wait):
+            async with asyncio.timeout(STALE_AFTER * HEARTBEAT_INTERVAL if wait is None else wait):
                 await seen.wait()
         except TimeoutError:
             return False
@@ -69,7 +80,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(exc.args[0], file=sys.stderr)
         return 2
     if spec.port is not None and spec.ready is not None:
-        ok = http_ok(spec, dict(os.environ))
+        ok = http_ok(spec, os.environ)
     else:
         ok = asyncio.run(heartbeat_seen(spec.name, host=socket.gethostname()))
     return 0 if ok else 1

@@ -7,11 +7,14 @@ directory, then every service of :data:`services.topology.SERVICES` as
 directory, its port and (for the frontend) the other services' addresses in
 its environment, each logging to ``<data_dir>/logs``. A port comes from
 ``ARAMIS_<SERVICE>_PORT`` when set, so a second system on the same machine
-only needs other ports (and another cell file for the simulated
-controllers' and the CAN bus's ports).
+needs other ports, another data directory (the embedded NATS server locks
+its storage) and another cell file (the simulated controllers' and the CAN
+bus's ports). A port that something holds already stops the launcher before
+anything starts.
 
-Once every service answers (its ready URL, and for a bus-only service its
-heartbeat on the frontend's health board) the launcher prints one line with
+Once every service answers (its ready URL, and a heartbeat from the very
+process the launcher started on the frontend's health board, so that a
+service of another system never counts) the launcher prints one line with
 the UI's URL, each service's URL and the NATS URL, and writes it to
 ``<data_dir>/system.json`` (:mod:`shared.running`) for ``aramis status`` and
 the command-line clients.
@@ -28,6 +31,7 @@ import json
 import logging
 import os
 import signal
+import socket
 import subprocess
 import sys
 import threading
@@ -38,10 +42,11 @@ from pathlib import Path
 from types import FrameType
 from typing import TextIO
 
+from services.healthcheck import http_answers
 from services.topology import FRONTEND, SERVICES, Placement, ServiceSpec, local_placement, service_env
 from shared.bus import EmbeddedNats
 from shared.config import ServiceSettings
-from shared.running import RunningSystem, remove_running, write_running
+from shared.running import RunningSystem, process_start, remove_running, write_running
 
 __all__ = ["READY_TIMEOUT", "SERVICES", "STOP_TIMEOUT", "ServiceSpec", "up"]
 
@@ -73,37 +78,58 @@ def _start(spec: ServiceSpec, env: dict[str, str], log_dir: Path) -> _Running:
     return _Running(spec, proc, log_path)
 
 
-def _get_json(url: str) -> object | None:
-    """The JSON body at ``url`` when it answers 200, else None."""
-    try:
-        with urllib.request.urlopen(url, timeout=1.0) as response:
-            body: object = json.loads(response.read())
-            return body
-    except (OSError, ValueError):
-        return None
-
-
-def _alive_on_the_bus(placement: Placement, services: tuple[ServiceSpec, ...]) -> set[str]:
-    """The services whose heartbeats the frontend's health board shows alive."""
+def _heartbeats(placement: Placement, services: tuple[ServiceSpec, ...]) -> dict[str, int] | None:
+    """Service -> pid of the heartbeats the frontend's health board shows alive; None without a board."""
     frontend = next((s for s in services if s.name == FRONTEND), None)
     url = placement.url(frontend) if frontend is not None else None
-    health = _get_json(f"{url}/api/health") if url is not None else None
-    if not isinstance(health, dict):
-        return set()
-    return {str(e.get("service")) for e in health.get("data", []) if isinstance(e, dict) and e.get("alive")}
+    if url is None:
+        return None
+    try:
+        with urllib.request.urlopen(f"{url}/api/health", timeout=1.0) as response:
+            health = json.loads(response.read())
+    except (OSError, ValueError):
+        return {}
+    entries = health.get("data", []) if isinstance(health, dict) else []
+    return {str(e["service"]): int(e["pid"]) for e in entries if isinstance(e, dict) and e.get("alive")}
 
 
-def _answers(spec: ServiceSpec, placement: Placement, services: tuple[ServiceSpec, ...]) -> bool:
-    url = placement.url(spec)
-    if url is not None and spec.ready is not None:
-        return _get_json(url + spec.ready) is not None
-    if any(s.name == FRONTEND for s in services):
-        return spec.name in _alive_on_the_bus(placement, services)
-    return True  # bus-only, and no health board to ask: started is all the launcher can know
+def _not_answering(
+    running: list[_Running], placement: Placement, services: tuple[ServiceSpec, ...], *, board: bool
+) -> list[str]:
+    """The services of ``running`` that do not answer yet.
+
+    An HTTP service answers its ready URL; with ``board``, every service must
+    also have a live heartbeat from the very process the launcher started,
+    so that another system's service on the same port or bus never counts.
+    """
+    beats = _heartbeats(placement, services) if board else None
+    waiting = []
+    for r in running:
+        url = placement.url(r.spec)
+        ok = url is None or r.spec.ready is None or http_answers(url + r.spec.ready, timeout=1.0)
+        if ok and beats is not None:
+            ok = beats.get(r.spec.name) == r.proc.pid
+        if not ok:
+            waiting.append(r.spec.name)
+    return waiting
 
 
-def _not_answering(specs: list[ServiceSpec], placement: Placement, services: tuple[ServiceSpec, ...]) -> list[str]:
-    return [s.name for s in specs if not _answers(s, placement, services)]
+def _ports_taken(placement: Placement, services: tuple[ServiceSpec, ...]) -> list[str]:
+    """The services whose HTTP port something else holds already (a running system, say)."""
+    taken = []
+    for spec in services:
+        if spec.port is None:
+            continue
+        host = placement.hosts[spec.name]
+        family = socket.AF_INET6 if ":" in host else socket.AF_INET
+        with socket.socket(family, socket.SOCK_STREAM) as s:
+            # As uvicorn binds: a port in TIME_WAIT from an earlier run is free.
+            s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+            try:
+                s.bind((host, placement.ports[spec.name]))
+            except OSError:
+                taken.append(f"{spec.name} {host}:{placement.ports[spec.name]} ({spec.port_var})")
+    return taken
 
 
 def _wait(
@@ -142,16 +168,6 @@ def _stop(running: list[_Running]) -> None:
             r.proc.wait()
 
 
-def _ui_url(env: dict[str, str], placement: Placement, services: tuple[ServiceSpec, ...]) -> str:
-    frontend = next((s for s in services if s.name == FRONTEND), None)
-    if frontend is None:
-        return ""
-    host = env.get(frontend.host_var) or "127.0.0.1"
-    if host in {"0.0.0.0", "::", ""}:
-        host = "127.0.0.1"  # bound everywhere: this machine's own address reaches it
-    return f"http://{host}:{placement.ports[frontend.name]}/"
-
-
 def up(
     settings: ServiceSettings,
     *,
@@ -176,6 +192,12 @@ def up(
         base = dict(os.environ)
         base.update(extra_env or {})
         placement = local_placement(base, services)
+        taken = _ports_taken(placement, services)
+        if taken:
+            # Before anything starts: a service that cannot bind would only die later, and until then the
+            # other system's service would answer in its place.
+            log.error("ports taken (another system running? see aramis status): %s", "; ".join(taken))
+            return 1
         url = settings.nats_url
         if url is None:
             nats = EmbeddedNats(store_dir=settings.nats_store_dir, log_dir=settings.log_dir)
@@ -190,23 +212,29 @@ def up(
         }
         for spec in services:
             running.append(_start(spec, service_env(spec, placement, common, services=services), settings.log_dir))
-            if spec.gate and not _wait(running, functools.partial(_not_answering, [spec], placement, services), stop):
+            gate = functools.partial(_not_answering, running[-1:], placement, services, board=False)
+            if spec.gate and not _wait(running, gate, stop):
                 code = 0 if stop.is_set() else 1  # Ctrl-C while waiting is a clean stop
                 break
         else:
-            everything = functools.partial(_not_answering, [r.spec for r in running], placement, services)
-            if _wait(running, everything, stop):
-                system = RunningSystem(
-                    pid=os.getpid(),
-                    started=time.time(),
-                    ui=_ui_url(base, placement, services),
-                    nats=url,
-                    services={s.name: placement.url(s) for s in services},
-                )
-                write_running(settings.data_dir, system)
-                print(system.line(), file=out or sys.stdout, flush=True)
-            elif not stop.is_set():
-                code = 1
+            # Without the frontend's health board a bus-only service cannot be seen to serve: no ready line.
+            board = any(s.name == FRONTEND for s in services)
+            if board or all(s.port is not None for s in services):
+                everything = functools.partial(_not_answering, running, placement, services, board=board)
+                if _wait(running, everything, stop):
+                    frontend = next((s for s in services if s.name == FRONTEND), None)
+                    system = RunningSystem(
+                        pid=os.getpid(),
+                        pid_start=process_start(os.getpid()),
+                        started=time.time(),
+                        ui=f"{placement.url(frontend)}/" if frontend is not None else "",
+                        nats=url,
+                        services={s.name: placement.url(s) for s in services},
+                    )
+                    write_running(settings.data_dir, system)
+                    print(system.line(), file=out or sys.stdout, flush=True)
+                elif not stop.is_set():
+                    code = 1
         while code == 0 and not stop.wait(0.2):
             dead = [r for r in running if r.proc.poll() is not None]
             if dead:

@@ -29,6 +29,8 @@ from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any
 
+from shared.errors import ConfigError
+
 #: Where the project's files sit in the image (Dockerfile), for the paths the services read at run time.
 IMAGE_APP_DIR = "/app"
 IMAGE = "aramis:0.1.0"
@@ -94,11 +96,22 @@ class Placement:
     def url(self, spec: ServiceSpec) -> str | None:
         if spec.port is None:
             return None
-        return f"http://{self.hosts[spec.name]}:{self.ports[spec.name]}"
+        host = self.hosts[spec.name]
+        return f"http://{f'[{host}]' if ':' in host else host}:{self.ports[spec.name]}"
+
+
+#: The default address of every service: this machine only.
+LOCAL_HOST = "127.0.0.1"
+
+
+def reaching(bind: str) -> str:
+    """The address that reaches, from this machine, a server bound to ``bind`` (a wildcard: the loopback)."""
+    return {"": LOCAL_HOST, "0.0.0.0": LOCAL_HOST, "::": "::1"}.get(bind, bind)
 
 
 def local_placement(environ: Mapping[str, str], services: tuple[ServiceSpec, ...] = SERVICES) -> Placement:
-    """This machine: every service on 127.0.0.1, at the port its ``ARAMIS_<NAME>_PORT`` gives or its default."""
+    """This machine: each service at the address its ``ARAMIS_<NAME>_HOST`` binds (127.0.0.1 by default) and
+    the port its ``ARAMIS_<NAME>_PORT`` gives or its default; :class:`ConfigError` for a port that is not one."""
     ports: dict[str, int] = {}
     for spec in services:
         if spec.port is None:
@@ -107,11 +120,12 @@ def local_placement(environ: Mapping[str, str], services: tuple[ServiceSpec, ...
         try:
             port = int(text) if text else spec.port
         except ValueError:
-            raise ValueError(f"{spec.port_var} must be a port number, got {text!r}") from None
+            raise ConfigError(f"{spec.port_var} must be a port number, got {text!r}", field=spec.port_var) from None
         if not 1 <= port <= 65535:
-            raise ValueError(f"{spec.port_var} must be a port number 1-65535, got {port}")
+            raise ConfigError(f"{spec.port_var} must be a port number 1-65535, got {port}", field=spec.port_var)
         ports[spec.name] = port
-    return Placement(ports=ports, hosts={s.name: "127.0.0.1" for s in services})
+    hosts = {s.name: reaching(environ.get(s.host_var) or LOCAL_HOST) for s in services}
+    return Placement(ports=ports, hosts=hosts)
 
 
 def compose_placement(services: tuple[ServiceSpec, ...] = SERVICES) -> Placement:
@@ -175,8 +189,20 @@ COMPOSE_COMMON_ENV: dict[str, str] = {
 }
 
 
-def _healthcheck(test: list[str], *, start_period: str = "20s") -> dict[str, Any]:
-    return {"test": test, "interval": "5s", "timeout": "3s", "retries": 12, "start_period": start_period}
+def _healthcheck(test: list[str], *, python: bool = True) -> dict[str, Any]:
+    if not python:  # NATS's and PostgreSQL's own probes: cheap, and the services wait on them
+        return {"test": test, "interval": "5s", "timeout": "3s", "retries": 12, "start_period": "5s"}
+    # A service's check starts an interpreter (about a second of CPU) and may wait for a heartbeat (up
+    # to 3 s): often while it starts (start_interval), rarely afterwards, beside a control loop; 10 s of
+    # timeout keep a loaded host from flapping the services to unhealthy.
+    return {
+        "test": test,
+        "interval": "30s",
+        "timeout": "10s",
+        "retries": 3,
+        "start_period": "60s",
+        "start_interval": "2s",
+    }
 
 
 def compose_document(services: tuple[ServiceSpec, ...] = SERVICES) -> dict[str, Any]:
@@ -198,7 +224,7 @@ def compose_document(services: tuple[ServiceSpec, ...] = SERVICES) -> dict[str, 
                         "/dev/null",
                         f"http://127.0.0.1:{NATS_MONITOR_PORT}/healthz?js-enabled-only=true",
                     ],
-                    start_period="5s",
+                    python=False,
                 ),
                 "restart": "unless-stopped",
             },
@@ -206,7 +232,7 @@ def compose_document(services: tuple[ServiceSpec, ...] = SERVICES) -> dict[str, 
                 "image": POSTGRES_IMAGE,
                 "environment": {"POSTGRES_USER": "aramis", "POSTGRES_PASSWORD": "aramis", "POSTGRES_DB": "aramis"},
                 "volumes": ["pg-data:/var/lib/postgresql/data"],
-                "healthcheck": _healthcheck(["CMD-SHELL", "pg_isready -U aramis -d aramis"], start_period="5s"),
+                "healthcheck": _healthcheck(["CMD-SHELL", "pg_isready -U aramis -d aramis"], python=False),
                 "restart": "unless-stopped",
             },
             "migrate": {
@@ -222,11 +248,15 @@ def compose_document(services: tuple[ServiceSpec, ...] = SERVICES) -> dict[str, 
     }
     previous: ServiceSpec | None = None
     for spec in services:
-        depends: dict[str, dict[str, str]] = {"nats": {"condition": "service_healthy"}}
+        depends: dict[str, dict[str, str | bool]] = {"nats": {"condition": "service_healthy"}}
         if spec.database:
             depends["migrate"] = {"condition": "service_completed_successfully"}
         if previous is not None:
             depends[previous.name] = {"condition": "service_healthy" if previous.gate else "service_started"}
+        if spec.network_of is not None:
+            # A container that joins another's network namespace keeps the old one when that container is
+            # recreated: compose restarts it with the owner.
+            depends[spec.network_of] = {"condition": "service_healthy", "restart": True}
         entry: dict[str, Any] = {
             "image": IMAGE,
             "build": ".",

@@ -4,7 +4,8 @@
 it stops; ``aramis status`` prints it, and a client such as ``aramis fluid
 generalize --bus`` finds the system's bus there when no ``ARAMIS_NATS_URL``
 is set. The file names the launcher's process, so a file left behind by a
-launcher that was killed is recognised as stale rather than trusted.
+launcher that was killed is recognised as stale rather than trusted (its pid
+no longer runs, or, where ``/proc`` tells, runs a process started later).
 """
 
 from __future__ import annotations
@@ -25,6 +26,9 @@ class RunningSystem(BaseModel):
     model_config = ConfigDict(extra="forbid")
 
     pid: int = Field(ge=1, description="process id of the launcher (aramis up)")
+    pid_start: int | None = Field(
+        default=None, description="the launcher's start, clock ticks after boot (/proc), to tell a reused pid"
+    )
     started: float = Field(ge=0.0, description="when every service answered, seconds since the Unix epoch")
     ui: str = Field(description="URL of the web UI (the frontend)")
     nats: str = Field(description="URL of the system's NATS server")
@@ -62,14 +66,24 @@ def remove_running(data_dir: Path, pid: int) -> None:
         path.unlink(missing_ok=True)
 
 
-def _alive(pid: int) -> bool:
+def process_start(pid: int) -> int | None:
+    """When process ``pid`` started, in clock ticks after boot (``/proc/<pid>/stat``); None where unknown."""
     try:
-        os.kill(pid, 0)
+        stat = Path(f"/proc/{pid}/stat").read_text()
+    except OSError:
+        return None
+    # Field 22; the command name (field 2) is in parentheses and may hold spaces.
+    return int(stat[stat.rindex(")") + 2 :].split()[19])
+
+
+def _alive(system: RunningSystem) -> bool:
+    try:
+        os.kill(system.pid, 0)
     except ProcessLookupError:
         return False
     except PermissionError:
-        return True  # exists, another user's
-    return True
+        pass  # exists, another user's
+    return system.pid_start is None or process_start(system.pid) in {None, system.pid_start}
 
 
 def read_running(data_dir: Path) -> RunningSystem:
@@ -87,7 +101,7 @@ def read_running(data_dir: Path) -> RunningSystem:
         system = RunningSystem.model_validate_json(text)
     except ValidationError as exc:
         raise ConfigError(f"{path} is not a system file: {exc.errors()[0]['msg']}", field="data_dir") from None
-    if not _alive(system.pid):
+    if not _alive(system):
         raise ConfigError(
             f"no running system in {data_dir}: {path} names launcher pid {system.pid}, which is no longer running",
             field="data_dir",

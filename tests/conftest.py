@@ -3,11 +3,14 @@
 Isolation
 ---------
 The suite passes next to a running system (``./dev up``) and on a machine
-that has never seen the project: it binds only free ports, and nothing it
-does depends on a port, file or process outside its own temporary
-directories. So the ``ARAMIS_*`` variables of the caller's shell are removed
-before any test runs (the suite's own ``ARAMIS_TEST_*`` and
-``ARAMIS_CHROMIUM`` stay), and the default data directory
+that has never seen the project: its systems and servers bind only free
+ports (one launcher test holds the default ones for its length, to show
+that), and apart from the PostgreSQL server of the deployment tests
+(``tests/store_engines.py``) nothing it does depends on a port, file or
+process outside its own temporary directories. So the ``ARAMIS_*``
+variables of the caller's shell are removed before any test runs (the
+suite's own ``ARAMIS_TEST_*`` and ``ARAMIS_CHROMIUM``, and ``./dev``'s
+``ARAMIS_VENV`` and ``ARAMIS_TOOLS``, stay), and the default data directory
 (``$XDG_DATA_HOME/aramis``) points into a temporary directory of the session.
 
 NATS
@@ -58,7 +61,7 @@ def _print_tasks(_signum: int, _frame: FrameType | None) -> None:
 signal.signal(signal.SIGUSR1, _print_tasks)
 
 #: The suite's own settings, kept when the caller's ARAMIS_* variables are removed.
-KEEP_ENV = ("ARAMIS_TEST_", "ARAMIS_CHROMIUM")
+KEEP_ENV = ("ARAMIS_TEST_", "ARAMIS_CHROMIUM", "ARAMIS_VENV", "ARAMIS_TOOLS")
 _session_home: str | None = None
 
 

@@ -10,6 +10,7 @@ on a package in the environment that the lock does not name at that version.
 from __future__ import annotations
 
 import importlib.metadata
+import os
 import re
 import subprocess
 import sys
@@ -98,7 +99,7 @@ def test_the_environment_holds_exactly_the_locked_versions() -> None:
     assert not wrong, f"installed but not in uv.lock at that version: {wrong}; install with ./dev"
 
 
-UV = REPO / ".tools" / "bin" / "uv"
+UV = REPO / os.environ.get("ARAMIS_TOOLS", ".tools") / "bin" / "uv"
 
 
 @pytest.mark.skipif(not UV.exists(), reason="uv is installed by ./dev into .tools (run the suite with ./dev test)")

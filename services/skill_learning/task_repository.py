@@ -15,6 +15,7 @@ task are stored as of any other.
 
 from __future__ import annotations
 
+import logging
 import time
 
 from sqlalchemy import func, select
@@ -25,6 +26,8 @@ from services.skill_learning.core.builtin_tasks import builtin_tasks
 from services.skill_learning.core.tasks import Task as TaskModel
 from shared.errors import NotFound, StateConflict
 from shared.store.models import Task
+
+log = logging.getLogger(__name__)
 
 #: The length of the name column.
 NAME_MAX = 200
@@ -68,7 +71,7 @@ async def _flush(session: AsyncSession, *, name: str) -> None:
 
 
 async def writable_task(session: AsyncSession, *, task_id: int) -> Task:
-    """The task's row, or :class:`StateConflict` for a built-in one: it changes only with the code."""
+    """The task's row, or :class:`StateConflict` for a built-in one: it changes only with the code (seeding)."""
     row = await get_task(session, task_id=task_id)
     if row.builtin is not None:
         raise StateConflict(
@@ -139,6 +142,10 @@ async def delete_task(session: AsyncSession, *, task_id: int) -> None:
 async def seed_builtin_tasks(session: AsyncSession) -> list[Task]:
     """Store every built-in task not stored yet, marked read-only; the rows created (none on a second call).
 
+    A stored built-in that differs from the code's (the code changed) is
+    brought up to the code's, so that it always equals what
+    ``GET /api/tasks/builtin/{key}`` serves.
+
     A row of the built-in's name that is not marked was stored before built-ins
     were marked (or by a user). If it still equals the built-in, it is the
     built-in and is marked now; otherwise it is a user's task and stays as it
@@ -149,7 +156,15 @@ async def seed_builtin_tasks(session: AsyncSession) -> list[Task]:
     """
     created = []
     for key, task in builtin_tasks().items():
-        if await session.scalar(select(Task.id).where(Task.builtin == key)) is not None:
+        stored = await session.scalar(select(Task).where(Task.builtin == key))
+        if stored is not None:
+            if task_from_row(stored) != task:
+                # A new version of the code changed its built-in: the stored row is read-only, nobody's
+                # edit to keep, and it must stay what GET /api/tasks/builtin/{key} serves.
+                log.warning("built-in task %r changed with the code; stored task %d updated", key, stored.id)
+                await _name_free(session, name=task.name, task_id=stored.id)
+                stored.name, stored.description, stored.definition = task.name, task.description, task.definition()
+                await _flush(session, name=task.name)
             continue
         same_name = await find_task(session, name=task.name)
         if same_name is None:

@@ -19,7 +19,6 @@ from pathlib import Path
 
 import httpx
 import pytest
-import uvicorn
 from fastapi import FastAPI, Request, Response
 from fastapi.testclient import TestClient
 
@@ -28,6 +27,7 @@ from services.frontend.main import create_app
 from services.frontend.settings import FrontendSettings
 from services.http import DEFAULT_BODY_LIMIT
 from tests.services.serving import serving
+from tests.system import free_port
 
 DEADLINE = 15.0
 
@@ -94,23 +94,12 @@ def upstream() -> Iterator[str]:
     async def echo(request: Request) -> Response:
         return Response(content=await request.body(), media_type="application/octet-stream", status_code=201)
 
-    server = uvicorn.Server(uvicorn.Config(app, host="127.0.0.1", port=0, log_level="warning"))
-    thread = threading.Thread(target=server.run, daemon=True)
-    thread.start()
-    end = time.monotonic() + DEADLINE
-    while not server.started:
-        assert time.monotonic() < end and thread.is_alive(), "upstream did not start"
-        time.sleep(0.01)
-    port = server.servers[0].sockets[0].getsockname()[1]
-    yield f"http://127.0.0.1:{port}"
-    server.should_exit = True
-    thread.join(timeout=10)
+    with serving(app) as url:
+        yield url
 
 
 def _dead_url() -> str:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return f"http://127.0.0.1:{s.getsockname()[1]}"
+    return f"http://127.0.0.1:{free_port()}"
 
 
 def test_services_are_reached_through_the_frontend_origin(tmp_path: Path, nats_url: str, upstream: str) -> None:

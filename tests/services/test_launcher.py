@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import io
 import json
+import os
 import socket
 import subprocess
 import sys
@@ -13,12 +14,12 @@ from pathlib import Path
 import pytest
 
 from services.launcher import ServiceSpec, up
-from services.topology import SERVICES
+from services.topology import SERVICES, local_placement
 from shared.bus import nats_reachable
 from shared.cell import CanBusConfig, load_cell
 from shared.config import ServiceSettings
 from shared.errors import ConfigError
-from shared.running import RunningSystem, read_running
+from shared.running import RunningSystem, process_start, read_running
 from tests.system import REPO, get_json, holding, running_system
 
 
@@ -74,7 +75,7 @@ def test_up_starts_the_embedded_system_and_stops_it_cleanly(tmp_path: Path) -> N
         capture_output=True,
         text=True,
     )
-    assert status.returncode == 2 and "no running system" in status.stderr
+    assert status.returncode == 1 and "no running system" in status.stderr
 
 
 def test_status_refuses_a_system_file_whose_launcher_is_gone(tmp_path: Path) -> None:
@@ -84,12 +85,54 @@ def test_status_refuses_a_system_file_whose_launcher_is_gone(tmp_path: Path) -> 
     (tmp_path / "system.json").write_text(stale.model_dump_json())
     with pytest.raises(ConfigError, match="no longer running"):
         read_running(tmp_path)
+    # A pid in use again, by a process that started after the launcher (after a reboot, say): stale too.
+    me = process_start(os.getpid())
+    if me is not None:
+        reused = stale.model_copy(update={"pid": os.getpid(), "pid_start": me - 1})
+        (tmp_path / "system.json").write_text(reused.model_dump_json())
+        with pytest.raises(ConfigError, match="no longer running"):
+            read_running(tmp_path)
+        current = reused.model_copy(update={"pid_start": me})
+        (tmp_path / "system.json").write_text(current.model_dump_json())
+        assert read_running(tmp_path) == current
+
+
+def test_up_starts_nothing_when_a_port_is_taken(tmp_path: Path, nats_url: str) -> None:
+    settings = ServiceSettings(data_dir=tmp_path, nats_url=nats_url)
+    with socket.socket() as other:
+        other.bind(("127.0.0.1", 0))
+        other.listen()
+        port = other.getsockname()[1]
+        services = (ServiceSpec("sim", "services.no_such_service", port=port, ready="/", gate=True),)
+        out = io.StringIO()
+        assert up(settings, services=services, out=out) == 1
+    assert out.getvalue() == ""
+    assert not (tmp_path / "logs" / "sim.log").exists(), "nothing may start"
+
+
+def test_placement_follows_the_hosts_and_ports_the_environment_sets() -> None:
+    env = {"ARAMIS_FRONTEND_HOST": "0.0.0.0", "ARAMIS_ROBOT_GATEWAY_HOST": "127.0.0.2", "ARAMIS_DEVICE_SIM_HOST": "::"}
+    env["ARAMIS_ROBOT_GATEWAY_PORT"] = "9082"
+    placement = local_placement(env)
+    frontend, gateway, sim = (
+        next(s for s in SERVICES if s.name == n) for n in ("frontend", "robot_gateway", "device_sim")
+    )
+    assert placement.url(frontend) == "http://127.0.0.1:8080"
+    assert placement.url(gateway) == "http://127.0.0.2:9082"
+    assert placement.url(sim) == "http://[::1]:8090"
+    with pytest.raises(ConfigError, match="ARAMIS_ROBOT_GATEWAY_PORT"):
+        local_placement({"ARAMIS_ROBOT_GATEWAY_PORT": "eighty"})
+    with pytest.raises(ConfigError, match="1-65535"):
+        local_placement({"ARAMIS_ROBOT_GATEWAY_PORT": "70000"})
 
 
 def test_up_stops_everything_when_a_service_dies(tmp_path: Path, nats_url: str) -> None:
     settings = ServiceSettings(data_dir=tmp_path, nats_url=nats_url)
-    code = up(settings, services=(ServiceSpec("broken", "services.no_such_service"),))
+    out = io.StringIO()
+    code = up(settings, services=(ServiceSpec("broken", "services.no_such_service"),), out=out)
     assert code == 1
+    # A bus-only service without the frontend's health board cannot be seen to serve: never called ready.
+    assert out.getvalue() == "" and not (tmp_path / "system.json").exists()
     assert "No module named" in (tmp_path / "logs" / "broken.log").read_text()
 
 

@@ -42,7 +42,7 @@ from services.topology import (
     local_placement,
     service_env,
 )
-from shared.running import RunningSystem, read_running
+from shared.running import RunningSystem, process_start, read_running
 from tests.system import REPO, System, free_port, get_json, running_system
 
 COMPOSE = REPO / "docker-compose.yml"
@@ -85,7 +85,9 @@ def test_compose_starts_the_services_in_the_launchers_order(compose: dict[str, o
         assert isinstance(depends, dict)
         # Each waits for the one the launcher starts before it; for a gate, until it is healthy.
         want = "service_healthy" if before.gate else "service_started"
-        assert depends[before.name] == {"condition": want}, spec.name
+        assert depends[before.name]["condition"] == want, spec.name
+        if spec.network_of is not None:
+            assert depends[spec.network_of] == {"condition": "service_healthy", "restart": True}
     for spec in SERVICES:
         depends = services[spec.name]["depends_on"]
         assert isinstance(depends, dict)
@@ -171,15 +173,15 @@ def system(tmp_path_factory: pytest.TempPathFactory) -> Iterator[System]:
         yield running
 
 
-def _proc(pid: int) -> tuple[list[str], dict[str, str], int]:
-    """Command line, environment and start time (clock ticks since boot) of process ``pid``."""
+def _proc(pid: int) -> tuple[list[str], dict[str, str], tuple[int, int]]:
+    """Command line, environment and start (clock ticks since boot, then the pid, for ties) of ``pid``."""
     argv = Path(f"/proc/{pid}/cmdline").read_bytes().rstrip(b"\0").decode().split("\0")
     environ = dict(
         item.split("=", 1) for item in Path(f"/proc/{pid}/environ").read_bytes().decode().split("\0") if "=" in item
     )
-    stat = Path(f"/proc/{pid}/stat").read_text()
-    start = int(stat[stat.rindex(")") + 2 :].split()[19])
-    return argv, environ, start
+    start = process_start(pid)
+    assert start is not None
+    return argv, environ, (start, pid)
 
 
 @pytest.mark.skipif(not Path("/proc/self/environ").exists(), reason="needs /proc")

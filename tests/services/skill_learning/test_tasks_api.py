@@ -16,6 +16,7 @@ from services.skill_learning import task_repository, tasks_api
 from services.skill_learning.core.builtin_tasks import KNOT_NAME, knot_tying_task
 from shared.db import engine_from_url, session_factory
 from shared.store.migrate import aupgrade
+from shared.store.models import Task as TaskRow
 
 
 @dataclass
@@ -227,6 +228,21 @@ async def test_seeding_marks_an_unchanged_earlier_seed(api: Api) -> None:
         await task_repository.create_task(session, task=knot_tying_task())
     row = await seeded(api)
     assert (await api.client.delete(f"/api/tasks/{row['id']}")).status_code == 409
+    assert (await api.client.get("/api/tasks")).json()["count"] == 1
+
+
+async def test_a_stored_built_in_follows_the_code_when_the_code_changes_it(api: Api) -> None:
+    row = await seeded(api)
+    # The row as an older version of the code stored it.
+    async with api.sessions() as session, session.begin():
+        stored = await session.get(TaskRow, row["id"])
+        assert stored is not None
+        stored.description = "the knot as an older version described it"
+    assert (await api.client.get(f"/api/tasks/{row['id']}")).json()["description"] != knot()["description"]
+    async with api.sessions() as session, session.begin():
+        assert await task_repository.seed_builtin_tasks(session) == []
+    again = (await api.client.get(f"/api/tasks/{row['id']}")).json()
+    assert again == row and again["builtin"] == "knot"
     assert (await api.client.get("/api/tasks")).json()["count"] == 1
 
 
