@@ -31,6 +31,7 @@ from pydantic import BaseModel, ConfigDict, Field
 from services.robot_gateway.client import ControlClient
 from services.robot_gateway.commands import CartesianCommand, JawCommand, TareCommand
 from services.robot_gateway.online import OnlineControl, OnlinePublic, OnlineStart, OnlineStop
+from services.robot_gateway.status import ArmStatus, GatewayStatus, SwitchesStatus
 from shared.schemas.numbers import JsonFloat
 
 router = APIRouter(prefix="/api", tags=["robot gateway"])
@@ -70,84 +71,6 @@ class CollisionSetting(BaseModel):
     enabled: bool = Field(description="check every new setpoint against the whole-cell collision model")
 
 
-class RejectionPublic(BaseModel):
-    code: str
-    reason: str
-    field: str
-    joint: int | None = None
-
-
-class ArmCounters(BaseModel):
-    ticks: int
-    late_ticks: int
-    writes: int
-    write_errors: int
-    stream_rejections: int = Field(default=0, description="streamed (NATS) commands refused")
-
-
-class InstrumentPublic(BaseModel):
-    joint_names: list[str] = Field(description="roll, wrist, yaw, jaw")
-    measured_js: list[float] = Field(description="instrument joints from the drive wheels, rad")
-    setpoint_js: list[float] = Field(description="instrument joint setpoint of the newest cycle, rad")
-    target_js: list[float] = Field(description="where the instrument joints head, rad")
-    drive: str | None = Field(description="lifecycle of the drive interface; null without drives")
-    drive_status: str
-    drive_fault: str | None
-    force_sensor: bool
-    tare: list[float] = Field(description="force offset in the gauge frame, N")
-
-
-class PosePublic(BaseModel):
-    frame: str
-    child: str
-    position: list[float]
-    orientation: list[float] = Field(description="unit quaternion (w, x, y, z)")
-
-
-class MeasuredCp(BaseModel):
-    tip: PosePublic = Field(description="virtual instrument point V (measured robot and instrument joints)")
-    flange: PosePublic
-
-
-class MeasuredCf(BaseModel):
-    force: list[float] = Field(description="newest force at the instrument in frame '0', N (offset taken off)")
-    frame: str
-    age: float = Field(description="s since the newest amplifier value arrived")
-    saturated: bool
-    tare: list[float]
-
-
-class PortPublic(BaseModel):
-    port: str = Field(description="name of the port the instrument passes")
-    inserted: bool = Field(description="the instrument's tip is below the port: the port constraint holds")
-    distance: float = Field(description="distance of the shaft axis from the port point (measured joints), m")
-    depth: float = Field(description="how far the straight instrument's tip lies past the port, m (< 0: above)")
-    tolerance: float = Field(description="how far the shaft axis may pass from the port point while inserted, m")
-
-
-class ArmPublic(BaseModel):
-    """State of one arm: CRTK operating state, joints and the newest rejection."""
-
-    arm: str
-    state: str = Field(description="DISABLED, ENABLED, PAUSED or FAULT")
-    is_homed: bool
-    is_busy: bool
-    fault: str | None = Field(description="why the arm is in FAULT, latched until reset")
-    source: str = Field(description="where the setpoint comes from: hold, stream, move or stop")
-    joint_names: list[str]
-    measured_js: list[float] = Field(description="joint positions the controller reported, rad")
-    setpoint_js: list[float] = Field(description="joint setpoint of the newest cycle, rad")
-    lifecycle: str = Field(description="lifecycle of the controller interface")
-    reading_status: str = Field(description="status of the newest controller reading")
-    last_rejection: RejectionPublic | None
-    counters: ArmCounters
-    last_stream_rejection: str | None = None
-    instrument: InstrumentPublic | None = None
-    measured_cp: MeasuredCp | None = None
-    measured_cf: MeasuredCf | None = None
-    port: PortPublic | None = Field(default=None, description="the port constraint; null without an instrument")
-
-
 class TareResult(BaseModel):
     arm: str
     tare: list[float] = Field(description="the new offset in the gauge frame, N")
@@ -159,14 +82,8 @@ class TareList(BaseModel):
 
 
 class ArmList(BaseModel):
-    data: list[ArmPublic]
+    data: list[ArmStatus]
     count: int
-
-
-class SwitchesPublic(BaseModel):
-    states: dict[str, bool] = Field(description="foot switch name -> pressed")
-    status: str = Field(description="status of the switch box reading (NOT_PRESENT in simulation only)")
-    emergency_stop: bool
 
 
 class Command(StrEnum):
@@ -207,67 +124,67 @@ class TimingPublic(BaseModel):
 
 
 @router.get("/arms", response_model=ArmList, summary="State of every arm")
-async def list_arms(control: ControlDep) -> dict[str, Any]:
+async def list_arms(control: ControlDep) -> ArmList:
     data = control.arms()
-    return {"data": data, "count": len(data)}
+    return ArmList(data=data, count=len(data))
 
 
-@router.get("/arms/{arm}", response_model=ArmPublic, summary="State of one arm")
-async def get_arm(arm: str, control: ControlDep) -> dict[str, Any]:
+@router.get("/arms/{arm}", response_model=ArmStatus, summary="State of one arm")
+async def get_arm(arm: str, control: ControlDep) -> ArmStatus:
     return control.arm(arm)
 
 
 @router.post(
     "/arms/{arm}/servo_jp",
-    response_model=ArmPublic,
+    response_model=ArmStatus,
     summary="Newest setpoint of a joint stream (CRTK servo_jp)",
     description="The target of a tracking filter (velocity and acceleration limited); it must lie within "
     "v_max * stream timeout of the current setpoint on every joint (else it is a jump: use move_jp). A stream "
     "older than the stream timeout stops under control. 409 unless ENABLED and homed, 422 when a check fails.",
 )
-async def servo_jp(arm: str, body: JointCommand, control: ControlDep) -> dict[str, Any]:
+async def servo_jp(arm: str, body: JointCommand, control: ControlDep) -> ArmStatus:
     return await control.arm_command(arm, "servo_jp", body.position)
 
 
 @router.post(
     "/arms/{arm}/move_jp",
-    response_model=ArmPublic,
+    response_model=ArmStatus,
     summary="Move to a joint target (CRTK move_jp)",
     description="A synchronized move from rest; the target and the path are collision checked first. "
     "409 unless ENABLED, homed and at rest, 422 when a check fails.",
 )
-async def move_jp(arm: str, body: JointCommand, control: ControlDep) -> dict[str, Any]:
+async def move_jp(arm: str, body: JointCommand, control: ControlDep) -> ArmStatus:
     return await control.arm_command(arm, "move_jp", body.position)
 
 
 @router.post(
     "/arms/{arm}/servo_cp",
-    response_model=ArmPublic,
+    response_model=ArmStatus,
     summary="Newest instrument pose of a Cartesian stream (CRTK servo_cp)",
     description="Trocar and IK nearest the current setpoint, then the servo_jp way. 409 unless ENABLED and "
     "homed or without an instrument, 422 naming the field (pose, pose.frame, jaw, position) otherwise.",
 )
-async def servo_cp(arm: str, body: CartesianCommand, control: ControlDep) -> dict[str, Any]:
+async def servo_cp(arm: str, body: CartesianCommand, control: ControlDep) -> ArmStatus:
     return await control.arm_command(arm, "servo_cp", body.matrix(), jaw=body.jaw)
 
 
 @router.post(
     "/arms/{arm}/move_cp",
-    response_model=ArmPublic,
+    response_model=ArmStatus,
     summary="Move the instrument to a pose (CRTK move_cp)",
     description="Trocar and IK nearest the current setpoint, then the move_jp way.",
 )
-async def move_cp(arm: str, body: CartesianCommand, control: ControlDep) -> dict[str, Any]:
+async def move_cp(arm: str, body: CartesianCommand, control: ControlDep) -> ArmStatus:
     return await control.arm_command(arm, "move_cp", body.matrix(), jaw=body.jaw)
 
 
 @router.post(
     "/arms/{arm}/jaw",
-    response_model=ArmPublic,
+    response_model=ArmStatus,
     summary="Jaw opening: an angle (rad) or open / closed",
     description="Body {'angle': rad} or {'open': true|false} (to the upper / lower jaw limit).",
 )
-async def jaw(arm: str, body: JawCommand, control: ControlDep) -> dict[str, Any]:
+async def jaw(arm: str, body: JawCommand, control: ControlDep) -> ArmStatus:
     return await control.arm_command(arm, "jaw", angle=body.angle, open=body.open)
 
 
@@ -287,19 +204,18 @@ async def tare(body: TareCommand, control: ControlDep) -> dict[str, Any]:
 
 @router.post(
     "/arms/{arm}/{command}",
-    response_model=ArmPublic,
+    response_model=ArmStatus,
     summary="CRTK state command: enable, disable, pause, resume, home, reset, hold",
 )
-async def state_command(arm: str, command: Command, control: ControlDep) -> dict[str, Any]:
+async def state_command(arm: str, command: Command, control: ControlDep) -> ArmStatus:
     return await control.arm_command(arm, command.value)
 
 
 @router.post("/stop", response_model=ArmList, summary="Controlled stop of every arm")
-async def stop_all(control: ControlDep) -> dict[str, Any]:
-    status = await control.call("", "stop_all", "stop requested through the API")
+async def stop_all(control: ControlDep) -> ArmList:
+    status: GatewayStatus = await control.call("", "stop_all", "stop requested through the API")
     control.keep(status)
-    data = status["arms"]
-    return {"data": data, "count": len(data)}
+    return ArmList(data=status.arms, count=len(status.arms))
 
 
 @router.get("/online", response_model=OnlinePublic, summary="Whether online control runs, and its recording")
@@ -323,22 +239,21 @@ async def stop_online(online: OnlineDep, body: OnlineStop | None = None) -> dict
     return await online.stop(body or OnlineStop())
 
 
-@router.get("/switches", response_model=SwitchesPublic, summary="Foot switch states")
-async def switches(control: ControlDep) -> dict[str, Any]:
-    switches: dict[str, Any] = control.section("switches")
-    return switches
+@router.get("/switches", response_model=SwitchesStatus, summary="Foot switch states")
+async def switches(control: ControlDep) -> SwitchesStatus:
+    return control.state().switches
 
 
 @router.get("/collision", response_model=CollisionSetting, summary="Whether setpoints are collision checked")
 async def get_collision(control: ControlDep) -> dict[str, Any]:
-    return {"enabled": control.section("collision")}
+    return {"enabled": control.state().collision}
 
 
 @router.put("/collision", response_model=CollisionSetting, summary="Switch the collision check on or off")
 async def put_collision(body: CollisionSetting, control: ControlDep) -> dict[str, Any]:
-    status = await control.call("", "set_collision", body.enabled)
+    status: GatewayStatus = await control.call("", "set_collision", body.enabled)
     control.keep(status)
-    return {"enabled": status["collision"]}
+    return {"enabled": status.collision}
 
 
 @router.get("/control", response_model=ControlPublic, summary="The control process: running, or how it ended")
@@ -383,7 +298,8 @@ async def state_stream(websocket: WebSocket) -> None:
     await websocket.accept()
     try:
         while True:
-            await websocket.send_json({**control.snapshot, "online": online.public(), "control": control.public()})
+            state = {} if control.snapshot is None else control.snapshot.model_dump(mode="json")
+            await websocket.send_json({**state, "online": online.public(), "control": control.public()})
             await asyncio.sleep(interval)
     except (WebSocketDisconnect, OSError):
         # uvicorn raises ClientDisconnected (an OSError) when sending to a client that left.

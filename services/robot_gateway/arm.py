@@ -9,25 +9,19 @@ the next setpoint from the current *source*, passes it through the
 limits, per-cycle velocity and acceleration) and, when collision checking is
 on, the whole-cell collision check, and writes it.
 
-Sources of the setpoint:
-
-* ``hold``: the previous setpoint again.
-* ``stream`` (``servo_jp``): the newest setpoint a client sent; older than
-  ``stream_timeout`` it is stale and the arm holds.
-* ``move`` (``move_jp``, ``home``): a :class:`~services.robot_gateway.core.motion.JointMove`.
-* ``stop``: a :class:`~services.robot_gateway.core.motion.StopProfile` from the
-  current setpoint and velocity (a controlled stop), then ``hold``.
+The runtime is split by responsibility: :class:`~services.robot_gateway.sources.Motion`
+(where the next setpoint comes from: hold, stream, move, stop),
+:class:`~services.robot_gateway.timing.TickTiming` (lateness and latency rings),
+:class:`~services.robot_gateway.outputs.ArmOutputs` (joints, poses, forces and state
+changes for the bus), the :mod:`~services.robot_gateway.status` models (what the
+API shows, built here). What stays here is the tick (feedback, source, checks,
+write) and the CRTK commands, which both decide the arm's state.
 
 Choices the thesis leaves open, and why:
 
-* **Profiles advance one period per tick, not by wall time.** A move's clock is
-  ``ticks since the start * period``. After a stalled loop the motion resumes
-  where it was, later, instead of jumping ahead by the stall, so every written
-  step still passes the per-cycle velocity and acceleration checks.
 * **After a stall the grid restarts.** A tick more than one period late counts
   in ``late_ticks`` and the next deadline is one period after it, so a stall
-  never causes a burst of catch-up writes. Each tick's lateness goes into a
-  ring allocated once (:meth:`ArmRuntime.lateness`) for the benchmarks.
+  never causes a burst of catch-up writes.
 * **Dropping a source is a controlled stop.** A rejected setpoint is not
   written; the source is replaced by a StopProfile from the previous setpoint
   and its velocity, which at rest is a plain hold. Holding a moving arm by
@@ -78,15 +72,7 @@ Choices the thesis leaves open, and why:
   presses). The readings of a tick are judged after its write, so the stop
   starts with the next setpoint (see :mod:`services.robot_gateway.instrument`
   for the limit after an enable).
-* **measured_cp every 2nd tick, measured_cf every tick.** The flange and
-  instrument FK cost ~160 us per arm on the development machine and building
-  and serializing one ArmPoseSample ~230 us in the publisher, so with four
-  arms a pose every 3 ms would take a third of a core: poses go out every
-  ``CP_DECIMATION`` = 2 ticks (167 Hz, still above any display or recording
-  need). The forces of each tick's amplifier values (~90 us) go out every
-  tick, rotated with the newest flange pose (at most one tick old: at 1 rad/s
-  the direction is off by 3 mrad). Everything is handed to the cell as
-  arrays; the messages are built by the publisher task, off the tick.
+* **Poses every 2nd tick, forces every tick** (:mod:`services.robot_gateway.outputs`).
 * **move_jp starts from rest.** The core's JointMove starts at zero velocity,
   so a move_jp while the setpoint still moves is refused (409); ``hold``
   first. Before the move starts, its target and its path sampled every
@@ -137,74 +123,46 @@ import asyncio
 import contextlib
 import logging
 import time
-from collections.abc import Sequence
-from enum import StrEnum
-from typing import Any, Protocol
+from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike
 
 from services.robot_gateway.adapters.base import Lifecycle, RobotInterface, Status
 from services.robot_gateway.core.checks import Rejection, SetpointGuard
-from services.robot_gateway.core.motion import JointMove, StopProfile, TrackingFilter
+from services.robot_gateway.core.motion import JointMove
 from services.robot_gateway.core.port import PortGuard
 from services.robot_gateway.core.states import ArmStateMachine
 from services.robot_gateway.instrument import InstrumentChannel
+from services.robot_gateway.outputs import ArmOutputs, CellLink, arm_poses
+from services.robot_gateway.sources import AT_REST, Motion, Source
+from services.robot_gateway.status import (
+    ArmCounters,
+    ArmStatus,
+    MeasuredCf,
+    MeasuredCp,
+    PortStatus,
+    RejectionStatus,
+)
+from services.robot_gateway.timing import TickTiming
 from shared.cell import ArmConfig
 from shared.errors import AramisError, DeviceFault, HardwareError, InvalidInput, StateConflict
 from shared.kinematics.transforms import FloatArray
-from shared.schemas.geometry import Pose
-from shared.schemas.state import ArmState, CommandRejection, OperatingState
+from shared.schemas.state import OperatingState
 
 log = logging.getLogger("aramis.gateway.arm")
 
-#: Ticks whose lateness is kept (about 98 s at 3 ms: a benchmark's minute and its warm-up).
-LATENESS_WINDOW = 1 << 15
 #: Spacing of the path samples a move_jp is collision checked at, s.
 PATH_CHECK_SPACING = 0.02
 #: Samples of a move's path judged against the port between two yields to the control ticks (~1 ms).
 PORT_CHECK_CHUNK = 64
-#: measured_cp is computed and published every this many ticks (see the module docstring).
-CP_DECIMATION = 2
-#: A setpoint velocity below this (rad/s) counts as standing still.
-AT_REST = 1e-9
 #: The instrument joints of a move reach their speed in this time (s): the drives accelerate their
 #: wheels at up to ~500 rad/s² (small DC servos, thesis 2.6), 6 rad/s in 20 ms is 300 rad/s².
 INSTRUMENT_RAMP = 0.02
 
 _WRITING = (OperatingState.ENABLED, OperatingState.PAUSED)
 
-
-class Source(StrEnum):
-    HOLD = "hold"
-    STREAM = "stream"
-    MOVE = "move"
-    STOP = "stop"
-
-
-def arm_poses(arm: str, T_0_V: FloatArray, T_0_F: FloatArray) -> tuple[Pose, Pose]:
-    """The tip and flange poses of ``arm`` in the basis frame, as the bus and the REST state name them."""
-    tip = Pose.from_matrix(T_0_V, frame="0", child=f"{arm}/tip")
-    return tip, Pose.from_matrix(T_0_F, frame="0", child=f"{arm}/flange")
-
-
-def timing_summary(late: FloatArray, lat: FloatArray, late_ticks: int) -> dict[str, Any]:
-    """The quantiles ``GET /api/timing`` shows of tick lateness ``late`` and setpoint latency ``lat`` (s)."""
-
-    def q(x: FloatArray, p: float) -> float | None:
-        return float(np.quantile(x, p)) if x.size else None
-
-    return {
-        "ticks": int(late.size),
-        "late_ticks": late_ticks,
-        "lateness_p50": q(late, 0.5) or 0.0,
-        "lateness_p99": q(late, 0.99) or 0.0,
-        "lateness_max": float(late.max()) if late.size else 0.0,
-        "setpoint_latency_p50": q(lat, 0.5),
-        "setpoint_latency_p99": q(lat, 0.99),
-        "setpoint_latency_max": float(lat.max()) if lat.size else None,
-        "setpoints": int(lat.size),
-    }
+__all__ = ["ArmRuntime", "CellLink", "SetpointRejected", "Source", "arm_poses", "refusal_error"]
 
 
 class SetpointRejected(InvalidInput):
@@ -230,34 +188,6 @@ def refusal_error(rejection: Rejection) -> AramisError:
     if rejection.code == "state":
         return StateConflict(rejection.reason, field=rejection.field)
     return SetpointRejected(rejection)
-
-
-class CellLink(Protocol):
-    """What an arm needs from the rest of the cell (the :class:`~services.robot_gateway.gateway.Gateway`)."""
-
-    @property
-    def collision_enabled(self) -> bool: ...
-
-    @property
-    def estop_pressed(self) -> bool: ...
-
-    def collides(self, arm: str, q: FloatArray) -> Rejection | None: ...
-
-    async def path_collides(self, arm: str, path: Sequence[FloatArray]) -> Rejection | None: ...
-
-    def stop_all(self, reason: str, *, fault: bool = False) -> None: ...
-
-    def emit_joints(
-        self, arm: str, stamp: float, setpoint: FloatArray, measured: FloatArray, instrument: FloatArray | None = None
-    ) -> None: ...
-
-    def emit_pose(self, arm: str, stamp: float, T_0_V: FloatArray, T_0_F: FloatArray) -> None: ...
-
-    def emit_forces(self, arm: str, stamps: FloatArray, forces: FloatArray) -> None: ...
-
-    def emit_state(self, state: ArmState) -> None: ...
-
-    def emit_rejection(self, rejection: CommandRejection) -> None: ...
 
 
 class ArmRuntime:
@@ -299,46 +229,25 @@ class ArmRuntime:
             self._inst_v = np.array([w, w, 0.5 * w, w])
             self._inst_a = self._inst_v / INSTRUMENT_RAMP
         n = self.guard.n
-        self._tracker = TrackingFilter(np.zeros(n), self.v_max, self.a_max, self.period)
-        self.T_0_F: FloatArray | None = None
-        self.T_0_V: FloatArray | None = None
+        self.motion = Motion(n, self.v_max, self.a_max, self.period, self.stream_timeout)
+        self.timing = TickTiming(self.period)
+        self.outputs = ArmOutputs(self.name, link, channel)
         self.stream_rejections = 0
         self.last_stream_rejection: str | None = None
         self.measured: FloatArray = np.zeros(n)
         self.q_set: FloatArray = np.zeros(n)
         self.v_set: FloatArray = np.zeros(n)
-        self.source = Source.HOLD
         self.last_rejection: Rejection | None = None
         self.rejection_stamp = 0.0
         self.reading_status = Status.NO_REPLY
         self.reading_missed = 0  # consecutive reads without a fresh reply
-        self._stream_q: FloatArray | None = None
-        self._stream_stamp = 0.0
-        self._profile: JointMove | StopProfile | None = None
-        self._profile_t = 0.0
-        self._move_target: FloatArray | None = None
-        self._inst_move: JointMove | None = None  # the instrument's part of the running move
-        self._homing = False  # the running move is the homing move
-        self._resume_target: FloatArray | None = None  # target of a move suspended by pause
-        self._resume_instrument: FloatArray | None = None
-        self._resume_homing = False
+        self.writes = 0
+        self.write_errors = 0
         self._fault_after_stop: str | None = None
-        self._idle = asyncio.Event()  # set while the source is HOLD
-        self._idle.set()
-        self._published: tuple[object, ...] | None = None
         self._leaving: asyncio.Task[None] | None = None
         self._task: asyncio.Task[None] | None = None
         self._command_lock = asyncio.Lock()
-        self.ticks = 0
-        self.late_ticks = 0
-        self.writes = 0
-        self.write_errors = 0
-        self._lateness = np.zeros(LATENESS_WINDOW)
-        # accepted servo_jp target -> the first write tracking it (s), for the timing diagnostics
-        self._latency = np.zeros(LATENESS_WINDOW)
-        self.setpoints = 0
-        self._accepted_at: float | None = None
-        self._timing_from = (0, 0)  # ticks, setpoints where the timing window starts
+        self._accepted_at: float | None = None  # when the stream's newest target was accepted (monotonic)
 
     # -- state ---------------------------------------------------------------------------
 
@@ -347,98 +256,92 @@ class ArmRuntime:
         return self.sm.state
 
     @property
+    def source(self) -> Source:
+        return self.motion.source
+
+    @property
     def moving(self) -> bool:
-        return bool(np.any(np.abs(self.v_set) > AT_REST)) or self.source in (Source.MOVE, Source.STOP)
+        return bool(np.any(np.abs(self.v_set) > AT_REST)) or self.motion.moving_source
 
-    def lateness(self) -> FloatArray:
-        """Lateness of the newest ticks (up to ``LATENESS_WINDOW``), s, oldest first."""
-        n = min(self.ticks, LATENESS_WINDOW)
-        idx = np.arange(self.ticks - n, self.ticks) % LATENESS_WINDOW
-        return self._lateness[idx].copy()
+    @property
+    def ticks(self) -> int:
+        return self.timing.ticks
 
-    def setpoint_latency(self) -> FloatArray:
-        """Accepted servo_jp target to its first write, s, for the newest targets (oldest first)."""
-        n = min(self.setpoints, LATENESS_WINDOW)
-        idx = np.arange(self.setpoints - n, self.setpoints) % LATENESS_WINDOW
-        return self._latency[idx].copy()
+    @property
+    def late_ticks(self) -> int:
+        return self.timing.late_ticks
 
-    def reset_timing(self) -> None:
-        """Start the window of :meth:`timing` now (``DELETE /api/timing``)."""
-        self._timing_from = (self.ticks, self.setpoints)
+    @property
+    def T_0_F(self) -> FloatArray | None:
+        return self.outputs.T_0_F
 
-    def timing_window(self) -> tuple[FloatArray, FloatArray]:
-        """:meth:`lateness` and :meth:`setpoint_latency` since :meth:`reset_timing` (within the rings)."""
-        ticks0, setpoints0 = self._timing_from
-        late = self.lateness()
-        lat = self.setpoint_latency()
-        return late[max(0, late.size - (self.ticks - ticks0)) :], lat[
-            max(0, lat.size - (self.setpoints - setpoints0)) :
-        ]
+    @property
+    def T_0_V(self) -> FloatArray | None:
+        return self.outputs.T_0_V
 
-    def timing(self) -> dict[str, Any]:
-        """Quantiles of :meth:`timing_window` (``GET /api/timing``)."""
-        late, lat = self.timing_window()
-        return timing_summary(late, lat, self.late_ticks)
-
-    def status(self) -> dict[str, Any]:
-        """Everything the API shows about the arm (JSON-ready)."""
+    def status(self) -> ArmStatus:
+        """Everything the API shows about the arm (the API's own model, :mod:`services.robot_gateway.status`)."""
         sm = self.sm
-        return {
-            "arm": self.name,
-            "state": sm.state.value,
-            "is_homed": sm.is_homed,
-            "is_busy": sm.is_busy,
-            "fault": sm.fault,
-            "source": self.source.value,
-            "joint_names": list(self.adapter.joint_names),
-            "measured_js": self.measured.tolist(),
-            "setpoint_js": self.q_set.tolist(),
-            "lifecycle": self.adapter.lifecycle.value,
-            "reading_status": self.reading_status.name,
-            "last_rejection": None if self.last_rejection is None else self.last_rejection.to_dict(),
-            "counters": {
-                "ticks": self.ticks,
-                "late_ticks": self.late_ticks,
-                "writes": self.writes,
-                "write_errors": self.write_errors,
-                "stream_rejections": self.stream_rejections,
-            },
-            "last_stream_rejection": self.last_stream_rejection,
-            "instrument": None if self.channel is None else self.channel.status_dict(),
-            "measured_cp": self._measured_cp(),
-            "measured_cf": self._measured_cf(),
-            "port": self._port_status(),
-        }
+        ch = self.channel
+        return ArmStatus(
+            arm=self.name,
+            state=sm.state.value,
+            is_homed=sm.is_homed,
+            is_busy=sm.is_busy,
+            fault=sm.fault,
+            source=self.motion.source.value,
+            joint_names=list(self.adapter.joint_names),
+            measured_js=self.measured.tolist(),
+            setpoint_js=self.q_set.tolist(),
+            lifecycle=self.adapter.lifecycle.value,
+            reading_status=self.reading_status.name,
+            last_rejection=None
+            if self.last_rejection is None
+            else RejectionStatus.model_validate(self.last_rejection.to_dict()),
+            counters=ArmCounters(
+                ticks=self.timing.ticks,
+                late_ticks=self.timing.late_ticks,
+                writes=self.writes,
+                write_errors=self.write_errors,
+                stream_rejections=self.stream_rejections,
+            ),
+            last_stream_rejection=self.last_stream_rejection,
+            instrument=None if ch is None else ch.status_model(),
+            measured_cp=self._measured_cp(),
+            measured_cf=self._measured_cf(),
+            port=self._port_status(),
+        )
 
-    def _port_status(self) -> dict[str, Any] | None:
+    def _port_status(self) -> PortStatus | None:
         if self.port is None:
             return None
         state = self.port.state(self.measured)
-        return {
-            "port": self.port.name,
-            "inserted": state.inserted,
-            "distance": state.distance,
-            "depth": state.depth,
-            "tolerance": self.port.tolerance,
-        }
+        return PortStatus(
+            port=self.port.name,
+            inserted=state.inserted,
+            distance=state.distance,
+            depth=state.depth,
+            tolerance=self.port.tolerance,
+        )
 
-    def _measured_cp(self) -> dict[str, Any] | None:
-        if self.T_0_V is None or self.T_0_F is None:
+    def _measured_cp(self) -> MeasuredCp | None:
+        T_0_V, T_0_F = self.outputs.T_0_V, self.outputs.T_0_F
+        if T_0_V is None or T_0_F is None:
             return None
-        tip, flange = arm_poses(self.name, self.T_0_V, self.T_0_F)
-        return {"tip": tip.model_dump(), "flange": flange.model_dump()}
+        tip, flange = arm_poses(self.name, T_0_V, T_0_F)
+        return MeasuredCp(tip=tip, flange=flange)
 
-    def _measured_cf(self) -> dict[str, Any] | None:
+    def _measured_cf(self) -> MeasuredCf | None:
         ch = self.channel
         if ch is None or ch.force_newest is None:
             return None
-        return {
-            "force": ch.force_newest.tolist(),
-            "frame": "0",
-            "age": max(time.monotonic() - ch.force_stamp, 0.0),
-            "saturated": ch.saturated,
-            "tare": ch.tare.tolist(),
-        }
+        return MeasuredCf(
+            force=ch.force_newest.tolist(),
+            frame="0",
+            age=max(time.monotonic() - ch.force_stamp, 0.0),
+            saturated=ch.saturated,
+            tare=ch.tare.tolist(),
+        )
 
     # -- lifecycle -----------------------------------------------------------------------
 
@@ -492,11 +395,7 @@ class ArmRuntime:
             deadline += self.period
             await asyncio.sleep(max(deadline - time.monotonic(), 0.0))
             now = time.monotonic()
-            late = now - deadline
-            self._lateness[self.ticks % LATENESS_WINDOW] = late
-            self.ticks += 1
-            if late > self.period:
-                self.late_ticks += 1
+            if self.timing.tick(now - deadline):
                 deadline = now
             try:
                 self.tick(now)
@@ -536,24 +435,15 @@ class ArmRuntime:
             if ch is not None and ch.drive_active:
                 ch.step(now)  # feed the drives' watchdog with the held setpoint
         if ch is not None:
-            if self.T_0_F is None or self.ticks % CP_DECIMATION == 0:
-                self.T_0_F, self.T_0_V = ch.poses(self.measured)
-                self.link.emit_pose(self.name, stamp, self.T_0_V, self.T_0_F)
-            assert self.T_0_F is not None
-            forces = ch.forces(now, self.T_0_F)
-            if forces is not None:
-                # Amplifier stamps are monotonic; the bus carries Unix time.
-                self.link.emit_forces(self.name, forces[0] + (stamp - time.monotonic()), forces[1])
-                if self.sm.state in _WRITING and self._fault_after_stop is None:
-                    why = ch.force_limit()
-                    if why is not None:
-                        log.error("%s: %s: controlled stop, then FAULT", self.name, why)
-                        self.stop(fault=why)
-                        ch.hold()
-            self.link.emit_joints(self.name, stamp, self.q_set, self.measured, ch.measured)
-        else:
-            self.link.emit_joints(self.name, stamp, self.q_set, self.measured)
-        self._publish_state()
+            forces = self.outputs.poses_and_forces(self.timing.ticks, now, stamp, self.measured)
+            if forces and self.sm.state in _WRITING and self._fault_after_stop is None:
+                why = ch.force_limit()
+                if why is not None:
+                    log.error("%s: %s: controlled stop, then FAULT", self.name, why)
+                    self.stop(fault=why)
+                    ch.hold()
+        self.outputs.joints(stamp, self.q_set, self.measured)
+        self.outputs.state(self.sm)
 
     def _feedback_fault(self, status: Status, missed: int, alarm: str | None) -> str | None:
         if status is Status.FAULT:
@@ -566,18 +456,27 @@ class ArmRuntime:
             return f"controller silent for {missed} cycles"
         return None
 
+    def _next(self, now: float) -> tuple[FloatArray, bool]:
+        q, done = self.motion.next(now, self.q_set, self.v_set)
+        target = self.motion.instrument_setpoint()
+        if target is not None and self.channel is not None:
+            self.channel.target = target
+        return q, done
+
     def _step(self, now: float) -> None:
+        motion = self.motion
         q_next, done = self._next(now)
+        judged = motion.source in (Source.STREAM, Source.MOVE)
         rejection = self.guard.check(q_next, self.q_set, self.v_set)
         collided = False
-        if rejection is None and self.source in (Source.STREAM, Source.MOVE) and self.link.collision_enabled:
+        if rejection is None and judged and self.link.collision_enabled:
             if not np.array_equal(q_next, self.q_set):
                 rejection = self.link.collides(self.name, q_next)
                 if rejection is not None:
                     collided = True
                     self._reject(rejection, publish=True)
                     self.link.stop_all(f"{self.name}: {rejection.reason}")
-        if rejection is None and self.port is not None and self.source in (Source.STREAM, Source.MOVE):
+        if rejection is None and self.port is not None and judged:
             rejection = self._port_step(self.port, q_next)
         if rejection is not None and not collided:
             self._reject(rejection, publish=True)
@@ -588,9 +487,8 @@ class ArmRuntime:
                 log.error("%s: the stop profile failed the guard; holding", self.name)
                 q_next, done = self.q_set, True
         status = self.adapter.write(now, self.period, q_next)
-        if self._accepted_at is not None and self.source is Source.STREAM:
-            self._latency[self.setpoints % LATENESS_WINDOW] = time.monotonic() - self._accepted_at
-            self.setpoints += 1
+        if self._accepted_at is not None and motion.source is Source.STREAM:
+            self.timing.setpoint(time.monotonic() - self._accepted_at)
             self._accepted_at = None
         if status is Status.OK:
             self.writes += 1
@@ -604,7 +502,7 @@ class ArmRuntime:
     def _port_step(self, port: PortGuard, q_next: FloatArray) -> Rejection | None:
         """The port's judgement of the step to ``q_next`` (and, streaming, of the stop after it)."""
         rejection = port.check_step(self.q_set, q_next)
-        if rejection is None and self.source is Source.STREAM:
+        if rejection is None and self.motion.source is Source.STREAM:
             # the StopProfile a refusal in the next tick would start: from q_next with this step's velocity
             v = (q_next - self.q_set) / self.period
             T = float(np.max(np.abs(v) / self.a_max))
@@ -612,92 +510,43 @@ class ArmRuntime:
                 rejection = port.check_stop(self.q_set, q_next, q_next + (0.5 * T) * v)
         return rejection
 
-    def _next(self, now: float) -> tuple[FloatArray, bool]:
-        """The next setpoint from the source, and whether the source ends with it."""
-        src = self.source
-        if src is Source.STREAM:
-            if self._stream_q is None or now - self._stream_stamp > self.stream_timeout:
-                self._controlled_stop()
-                return self._next(now)
-            # The filter continues from what was written, whatever happened since its last step.
-            self._tracker.q = self.q_set
-            self._tracker.v = self.v_set
-            q, _ = self._tracker.advance(self._stream_q)  # checked by servo_jp (guard.check_stream)
-            return q, False
-        if src in (Source.MOVE, Source.STOP):
-            profile = self._profile
-            assert profile is not None
-            self._profile_t += self.period
-            t = min(self._profile_t, profile.duration)
-            q, _ = profile.sample(t)
-            if src is Source.MOVE and self._inst_move is not None and self.channel is not None:
-                self.channel.target = self._inst_move.sample(min(self._profile_t, self._inst_move.duration))[0]
-            return np.asarray(q, dtype=np.float64), self._profile_t >= profile.duration
-        if np.any(np.abs(self.v_set) > self.a_max * self.period):
-            # Repeating the setpoint would decelerate beyond the limit in one cycle: brake instead.
-            self._controlled_stop()
-            return self._next(now)
-        return self.q_set, False
-
     def _finish_source(self) -> None:
-        was = self.source
-        instrument = self._inst_move.q1 if was is Source.MOVE and self._inst_move is not None else None
-        self._set_source(Source.HOLD)
-        self._profile = None
-        if instrument is not None and self.channel is not None:
+        ended = self.motion.finish()
+        if ended.instrument is not None and self.channel is not None:
             # ends together with the arm unless a jaw command moved it during the checks: then the rest
             # of its way goes at the wheels' rate limit
-            self.channel.target = instrument.copy()
-        if was is Source.MOVE:
-            if self._homing:
+            self.channel.target = ended.instrument.copy()
+        if ended.source is Source.MOVE:
+            if ended.homing:
                 self.sm.set_homed(True)
-            self._homing = False
             self.sm.set_busy(False)
-        elif was is Source.STOP and self._fault_after_stop is not None:
+        elif ended.source is Source.STOP and self._fault_after_stop is not None:
             self._fault(self._fault_after_stop)
-
-    def _set_source(self, source: Source) -> None:
-        self.source = source
-        if source is not Source.MOVE:
-            self._inst_move = None
-        if source is Source.HOLD:
-            self._idle.set()
-        else:
-            self._idle.clear()
 
     def _controlled_stop(self) -> None:
         """Replace the source by a stop from the current setpoint and velocity (a hold when at rest)."""
-        if self.source is Source.MOVE:
-            self._homing = False
+        ended = self.motion.stop(self.q_set, self.v_set)
+        if ended.source is Source.MOVE:
             if self.sm.state is OperatingState.ENABLED:
                 self.sm.set_busy(False)
-            if self._inst_move is not None and self.channel is not None:
+            if ended.had_instrument and self.channel is not None:
                 self.channel.hold()  # the instrument stops with the arm (its drives brake in ~10 ms)
-        self._inst_move = None
-        self._stream_q = None
-        if np.any(np.abs(self.v_set) > AT_REST):
-            self._profile = StopProfile(self.q_set, self.v_set, self.a_max)
-            self._profile_t = 0.0
-            self._set_source(Source.STOP)
-        else:
-            self._profile = None
-            self._set_source(Source.HOLD)
 
     def stop(self, *, fault: str | None = None) -> None:
         """Controlled stop of whatever runs; with ``fault``, the arm goes to FAULT once it stands still.
 
         A DISABLED or FAULT arm writes nothing and is left as it is.
         """
-        if self._resume_target is not None:
-            self._resume_target = None
+        if self.motion.suspended is not None:
+            self.motion.suspended = None
             self.sm.set_busy(False)
         if self.sm.state not in _WRITING:
             return
         if fault is not None:
             self._fault_after_stop = fault
-        if self.source is not Source.STOP:
+        if self.motion.source is not Source.STOP:
             self._controlled_stop()
-        if fault is not None and self.source is Source.HOLD:
+        if fault is not None and self.motion.source is Source.HOLD:
             self._fault(fault)
 
     def _require_motion_allowed(self) -> None:
@@ -732,22 +581,14 @@ class ArmRuntime:
         self.rejection_stamp = time.time()
         log.warning("%s: setpoint rejected (%s): %s", self.name, rejection.code, rejection.reason)
         if publish:
-            self.link.emit_rejection(
-                CommandRejection.model_validate(
-                    {"arm": self.name, "stamp": self.rejection_stamp, "source": "tick", **rejection.to_dict()}
-                )
-            )
+            self.outputs.rejection(rejection, self.rejection_stamp)
 
     def _fault(self, reason: str) -> None:
         """FAULT now: stop writing, leave the real-time mode in a task of its own."""
         log.error("%s: FAULT: %s", self.name, reason)
         self.sm.to_fault(reason)
         self._fault_after_stop = None
-        self._resume_target = None
-        self._homing = False
-        self._stream_q = None
-        self._profile = None
-        self._set_source(Source.HOLD)
+        self.motion.clear()
         self._track_measured()
         drives_on = self.channel is not None and self.channel.drive_active
         leave = self.adapter.lifecycle is Lifecycle.ACTIVE or drives_on
@@ -775,13 +616,6 @@ class ArmRuntime:
             else:
                 self.channel.track_measured()
             self.instrument_joints = self.channel.joints_set
-
-    def _publish_state(self) -> None:
-        sm = self.sm
-        key = (sm.state, sm.is_homed, sm.is_busy, sm.fault)
-        if key != self._published:
-            self._published = key
-            self.link.emit_state(sm.snapshot(time.time()))
 
     # -- commands ------------------------------------------------------------------------
 
@@ -817,13 +651,13 @@ class ArmRuntime:
             self.measured = reading.position.copy()
             self._track_measured()
             self._fault_after_stop = None
-            self._set_source(Source.HOLD)
+            self.motion.clear()
             self.sm.enable()
 
     async def disable(self) -> None:
         """Controlled stop, then leave the real-time mode (-> DISABLED; FAULT stays FAULT)."""
         async with self._command_lock:
-            self._resume_target = None
+            self.motion.suspended = None
             if self.sm.state in _WRITING:
                 self.stop()
                 await self._wait_idle()
@@ -837,36 +671,31 @@ class ArmRuntime:
         """ENABLED -> PAUSED: controlled stop; a running move is suspended (``is_busy`` stays)."""
         async with self._command_lock:
             self.sm.pause()
-            target = None
-            if self.source is Source.MOVE and isinstance(self._profile, JointMove):
-                target, self._resume_homing = self._move_target, self._homing
-                self._resume_instrument = None if self._inst_move is None else self._inst_move.q1.copy()
+            suspended = self.motion.suspend()
             busy = self.sm.is_busy
             self._controlled_stop()
-            if target is not None and busy:
+            if suspended is not None and busy:
                 self.sm.set_busy(True)
             else:
-                target = None
-            self._resume_target = target
+                suspended = None
+            self.motion.suspended = suspended
 
     async def resume(self) -> None:
         """PAUSED -> ENABLED; a suspended move is planned again from where the arm stopped and continues."""
         async with self._command_lock:
             if self.sm.state is not OperatingState.PAUSED:
                 self.sm.resume()  # raises
-            target = self._resume_target
-            if target is None:
+            suspended = self.motion.suspended
+            if suspended is None:
                 self.sm.resume()
                 return
             await self._wait_idle()
-            instrument = self._resume_instrument
-            move = await self._plan_move(target, instrument)
+            move = await self._plan_move(suspended.target, suspended.instrument)
             if self.sm.state is not OperatingState.PAUSED:
                 raise StateConflict(f"arm {self.name}: the state changed during the check", field="state")
-            self._resume_target = None
-            self._resume_instrument = None
+            self.motion.suspended = None
             self.sm.resume()
-            self._start_move(move, target, homing=self._resume_homing, instrument=instrument)
+            self._start_move(move, suspended.target, homing=suspended.homing, instrument=suspended.instrument)
 
     async def home(self) -> None:
         """Move to the home posture (needs ENABLED, not homed); sets ``is_homed`` when it arrives."""
@@ -924,14 +753,12 @@ class ArmRuntime:
         if rejection is not None:
             self._reject(rejection)
             raise refusal_error(rejection)
-        if self.source is Source.MOVE:
-            self._homing = False
+        if self.motion.source is Source.MOVE:
             self.sm.set_busy(False)
-        self._stream_q = np.array(q, dtype=np.float64)
-        self._stream_stamp = self._accepted_at = time.monotonic()
+        self._accepted_at = time.monotonic()
+        self.motion.start_stream(np.array(q, dtype=np.float64), self._accepted_at)
         if instrument is not None and self.channel is not None:
             self.channel.target = np.array(instrument, dtype=np.float64)
-        self._set_source(Source.STREAM)
 
     def _instrument(self, command: str) -> InstrumentChannel:
         if self.channel is None:
@@ -981,15 +808,17 @@ class ArmRuntime:
     async def _refuse_if_moving(self) -> None:
         """StateConflict while a move or a stop runs or a stream moves the arm; waits out a last step."""
         for _ in range(10):
-            if self.source in (Source.MOVE, Source.STOP):
+            if self.motion.moving_source:
                 break
             if not np.any(np.abs(self.v_set) > AT_REST):
                 return
-            if self.source is Source.STREAM:
+            if self.motion.source is Source.STREAM:
                 break
             # A profile's last step leaves a velocity that the next hold tick zeroes.
             await asyncio.sleep(self.period)
-        raise StateConflict(f"arm {self.name}: a motion is running ({self.source.value}); hold first", field="state")
+        raise StateConflict(
+            f"arm {self.name}: a motion is running ({self.motion.source.value}); hold first", field="state"
+        )
 
     def _instrument_move(self, instrument: FloatArray | None, min_duration: float = 0.0) -> JointMove | None:
         """The instrument's move from its setpoint to ``instrument`` (None without one)."""
@@ -1055,23 +884,18 @@ class ArmRuntime:
     def _start_move(
         self, move: JointMove, target: FloatArray, *, homing: bool, instrument: FloatArray | None = None
     ) -> None:
-        self._profile = move
-        self._profile_t = 0.0
-        self._move_target = target
         # from where the instrument is now (a jaw command may have moved it during the checks)
-        self._inst_move = self._instrument_move(instrument, move.duration)
-        self._homing = homing
-        self._stream_q = None
+        inst_move = self._instrument_move(instrument, move.duration)
+        self.motion.start_move(move, target, homing=homing, instrument_move=inst_move)
         self.sm.set_busy(True)
-        self._set_source(Source.MOVE)
 
     async def _wait_idle(self) -> None:
         """Until the source is HOLD (the stop ended), or the arm left the writing states."""
         deadline = time.monotonic() + 30.0
-        while self.source is not Source.HOLD and self.sm.state in _WRITING:
+        while self.motion.source is not Source.HOLD and self.sm.state in _WRITING:
             remaining = deadline - time.monotonic()
             if remaining <= 0:
                 raise HardwareError(f"arm {self.name}: the controlled stop did not end", field="state")
             with contextlib.suppress(TimeoutError):  # asyncio.timeout keeps a cancel (wait_for may not)
                 async with asyncio.timeout(min(remaining, 0.1)):
-                    await self._idle.wait()
+                    await self.motion.idle.wait()

@@ -39,6 +39,7 @@ from typing import Any
 
 from services.robot_gateway.channel import Channel, ChannelClosed
 from services.robot_gateway.settings import GatewaySettings
+from services.robot_gateway.status import ArmStatus, GatewayStatus
 from shared import errors
 from shared.cell import CellConfig
 from shared.errors import AramisError, HardwareError, NotFound, StateConflict
@@ -96,7 +97,7 @@ class ControlClient:
         self.cell = cell
         self.settings = settings
         self.on_samples = on_samples
-        self.snapshot: dict[str, Any] = {}
+        self.snapshot: GatewayStatus | None = None
         self.failure: str | None = "not started"
         self.process: asyncio.subprocess.Process | None = None
         self.started: float | None = None
@@ -267,10 +268,10 @@ class ControlClient:
             raise HardwareError("the control process is not running", field="control") from None
         return await future
 
-    async def arm_command(self, arm: str, method: str, *args: Any, **kwargs: Any) -> dict[str, Any]:
+    async def arm_command(self, arm: str, method: str, *args: Any, **kwargs: Any) -> ArmStatus:
         """An arm's command (404 for an arm the cell does not have); the arm's state after it."""
         self.arm(arm)
-        status: dict[str, Any] = await self.call(arm, method, args, kwargs)
+        status: ArmStatus = await self.call(arm, method, args, kwargs)
         self._keep_arm(status)
         return status
 
@@ -283,14 +284,14 @@ class ControlClient:
             self._gone("closed the channel")
             raise HardwareError("the control process is not running", field="control") from None
 
-    def _keep_arm(self, status: dict[str, Any]) -> None:
-        arms = self.snapshot.get("arms", [])
+    def _keep_arm(self, status: ArmStatus) -> None:
+        arms = [] if self.snapshot is None else self.snapshot.arms
         for i, old in enumerate(arms):
-            if old["arm"] == status["arm"]:
+            if old.arm == status.arm:
                 arms[i] = status
                 return
 
-    def keep(self, status: dict[str, Any]) -> None:
+    def keep(self, status: GatewayStatus) -> None:
         """Take a whole state the control process answered with as the newest snapshot."""
         self.snapshot = status
 
@@ -300,31 +301,32 @@ class ControlClient:
     def arm_names(self) -> list[str]:
         return [arm.name for arm in self.cell.arms]
 
-    def arms(self) -> list[dict[str, Any]]:
-        """The newest state of every arm; 503 while the control process does not run (it would be stale)."""
+    def state(self) -> GatewayStatus:
+        """The newest snapshot of the whole gateway; 503 while the control process does not run (it would be
+        stale) or has not sent one yet."""
         self._require_alive()
-        arms: list[dict[str, Any]] = self.snapshot.get("arms", [])
-        return arms
+        if self.snapshot is None:
+            raise HardwareError("the control process has not reported its state yet", field="control")
+        return self.snapshot
 
-    def arm(self, name: str) -> dict[str, Any]:
+    def arms(self) -> list[ArmStatus]:
+        """The newest state of every arm; 503 while the control process does not run (it would be stale)."""
+        return self.state().arms
+
+    def arm(self, name: str) -> ArmStatus:
         """The newest state of the arm ``name``; NotFound naming ``arm`` for one the cell does not have."""
         if name not in self.arm_names:
             raise NotFound(f"no arm {name!r} (arms: {', '.join(self.arm_names)})", field="arm")
-        for status in self.arms():
-            if status["arm"] == name:
-                return status
-        raise HardwareError(f"the control process has not reported arm {name}", field="arm")
-
-    def section(self, key: str) -> Any:
-        """One part of the newest snapshot (``switches``, ``collision`` ...); 503 while nothing runs."""
-        self._require_alive()
-        return self.snapshot[key]
+        status = self.state().arm(name)
+        if status is None:
+            raise HardwareError(f"the control process has not reported arm {name}", field="arm")
+        return status
 
     def faulted(self) -> list[str]:
         """The arms in FAULT (every arm while the control process does not run)."""
-        if not self.alive:
+        if not self.alive or self.snapshot is None:
             return self.arm_names
-        return [a["arm"] for a in self.arms() if a["state"] == "FAULT"]
+        return [a.arm for a in self.snapshot.arms if a.state == "FAULT"]
 
     def public(self) -> dict[str, Any]:
         running = self.alive and self.process is not None
@@ -334,5 +336,5 @@ class ControlClient:
             "started": self.started if running else None,
             "failure": self.failure,
             "restarts": self.restarts,
-            "dropped": self.snapshot.get("dropped", {}) if running else {},
+            "dropped": self.snapshot.dropped if running and self.snapshot is not None else {},
         }

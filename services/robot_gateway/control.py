@@ -48,10 +48,11 @@ from typing import Any
 
 import numpy as np
 
-from services.robot_gateway.arm import timing_summary
 from services.robot_gateway.channel import Channel, ChannelClosed
 from services.robot_gateway.gateway import Gateway
 from services.robot_gateway.settings import GatewaySettings
+from services.robot_gateway.status import GatewayStatus
+from services.robot_gateway.timing import timing_summary
 from shared.cell import CellConfig
 from shared.errors import AramisError
 from shared.realtime import enter_realtime
@@ -202,8 +203,8 @@ class ControlServer:
         if method == "status":
             return self.status()
         if method == "timing":
-            out = {name: rt.timing() for name, rt in gw.arms.items()}
-            windows = [rt.timing_window() for rt in gw.arms.values()]
+            out = {name: rt.timing.summary() for name, rt in gw.arms.items()}
+            windows = [rt.timing.window() for rt in gw.arms.values()]
             out["all"] = timing_summary(
                 np.concatenate([w[0] for w in windows]),
                 np.concatenate([w[1] for w in windows]),
@@ -212,7 +213,7 @@ class ControlServer:
             return out
         if method == "reset_timing":
             for rt in gw.arms.values():
-                rt.reset_timing()
+                rt.timing.reset()
             return None
         if method == "shutdown":
             self.request_stop()
@@ -221,9 +222,9 @@ class ControlServer:
 
     # -- control -> API -------------------------------------------------------------------
 
-    def status(self) -> dict[str, Any]:
+    def status(self) -> GatewayStatus:
         status = self.gateway.status()
-        status["dropped"] = {
+        status.dropped = {
             "outbox": self.gateway.dropped,
             "samples": self.dropped_samples,
             "status": self.dropped_status,

@@ -87,6 +87,7 @@ from services.robot_gateway.commands import StreamCommandModel, StreamHold, Stre
 from services.robot_gateway.core.checks import Rejection
 from services.robot_gateway.instrument import InstrumentChannel
 from services.robot_gateway.settings import GatewaySettings
+from services.robot_gateway.status import GatewayStatus, SwitchesStatus
 from shared.cell import ArmConfig, CellConfig, arm_kinematics, home_postures
 from shared.collision.checker import CellChecker
 from shared.collision.models import CellCollisionModel
@@ -407,19 +408,19 @@ class Gateway:
 
     # -- state ------------------------------------------------------------------------------
 
-    def switch_status_dict(self) -> dict[str, Any]:
-        return {
-            "states": dict(self.switch_states),
-            "status": self.switch_status.name if self.switches is not None else "NOT_PRESENT",
-            "emergency_stop": self.estop_pressed,
-        }
+    def switches_status(self) -> SwitchesStatus:
+        return SwitchesStatus(
+            states=dict(self.switch_states),
+            status=self.switch_status.name if self.switches is not None else "NOT_PRESENT",
+            emergency_stop=self.estop_pressed,
+        )
 
-    def status(self) -> dict[str, Any]:
-        """The whole gateway for the API and the websocket (JSON-ready)."""
-        return {
-            "arms": [rt.status() for rt in self.arms.values()],
-            "switches": self.switch_status_dict(),
-            "collision": self.collision_enabled,
-            "last_stop": self.last_stop,
-            "last_tare": self.last_tare,
-        }
+    def status(self) -> GatewayStatus:
+        """The whole gateway for the API and the websocket (:mod:`services.robot_gateway.status`)."""
+        return GatewayStatus(
+            arms=[rt.status() for rt in self.arms.values()],
+            switches=self.switches_status(),
+            collision=self.collision_enabled,
+            last_stop=self.last_stop,
+            last_tare=self.last_tare,
+        )

@@ -56,13 +56,13 @@ from __future__ import annotations
 import logging
 import math
 import time
-from typing import Any
 
 import numpy as np
 
 from services.robot_gateway.adapters.base import Lifecycle, Status
 from services.robot_gateway.adapters.force import CanForceAdapter
 from services.robot_gateway.adapters.instrument import CanInstrumentAdapter
+from services.robot_gateway.status import InstrumentStatus
 from shared.cell import ArmConfig, CanBusConfig, ForceSensorConfig, InstrumentConfig
 from shared.errors import AramisError, InvalidInput, KinematicsError, StateConflict
 from shared.kinematics.chain import (
@@ -366,15 +366,16 @@ class InstrumentChannel:
             raise InvalidInput(f"angle = {angle:.6g} rad is outside the jaw limits [{lo:g}, {hi:g}] rad", field="angle")
         return float(angle)
 
-    def status_dict(self) -> dict[str, Any]:
-        return {
-            "joint_names": list(INSTRUMENT_JOINT_NAMES),
-            "measured_js": self.measured.tolist(),
-            "setpoint_js": self.joints_set.tolist(),
-            "target_js": self.target.tolist(),
-            "drive": None if self.drive is None else self.drive.lifecycle.value,
-            "drive_status": self.status.name,
-            "drive_fault": None if self.drive is None else self.drive.fault,
-            "force_sensor": self.force is not None,
-            "tare": self.tare.tolist(),
-        }
+    def status_model(self) -> InstrumentStatus:
+        """The instrument's part of the arm's status (:mod:`services.robot_gateway.status`)."""
+        return InstrumentStatus(
+            joint_names=list(INSTRUMENT_JOINT_NAMES),
+            measured_js=self.measured.tolist(),
+            setpoint_js=self.joints_set.tolist(),
+            target_js=self.target.tolist(),
+            drive=None if self.drive is None else self.drive.lifecycle.value,
+            drive_status=self.status.name,
+            drive_fault=None if self.drive is None else self.drive.fault,
+            force_sensor=self.force is not None,
+            tare=self.tare.tolist(),
+        )

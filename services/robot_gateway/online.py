@@ -115,7 +115,7 @@ class OnlineControl:
         if self.running and self.control.alive:
             for name in self.arms:
                 a = self.control.arm(name)
-                states[name] = OnlineArm(state=a["state"], is_homed=a["is_homed"], fault=a["fault"])
+                states[name] = OnlineArm(state=a.state, is_homed=a.is_homed, fault=a.fault)
         ok = not self.running or (self.control.alive and all(s.state != "FAULT" for s in states.values()))
         return OnlinePublic(
             running=self.running,
@@ -139,7 +139,7 @@ class OnlineControl:
         if not names:
             raise InvalidInput("a program needs at least one arm", field="arms")
         for name in names:
-            state = ctl.arm(name)["state"]  # NotFound naming the arm
+            state = ctl.arm(name).state  # NotFound naming the arm
             if state not in ("DISABLED", "ENABLED"):
                 raise StateConflict(f"arm {name} is {state}: reset it before starting online control", field="arms")
         if req.write_data and not (req.dataset or "").strip():
@@ -151,9 +151,9 @@ class OnlineControl:
             for name in names:
                 try:
                     a = ctl.arm(name)
-                    if a["state"] == "DISABLED":
+                    if a.state == "DISABLED":
                         a = await ctl.arm_command(name, "enable")
-                    if not a["is_homed"] and not a["is_busy"]:
+                    if not a.is_homed and not a.is_busy:
                         await ctl.arm_command(name, "home")
                 except AramisError as exc:
                     raise HardwareError(
@@ -191,12 +191,12 @@ class OnlineControl:
             waiting = []
             for name in names:
                 a = self.control.arm(name)
-                if a["state"] == "FAULT":
-                    failed[name] = f"FAULT: {a['fault']}"
-                elif a["state"] != "ENABLED":
-                    failed[name] = f"{a['state']}"
-                elif not a["is_homed"]:
-                    if not a["is_busy"]:
+                if a.state == "FAULT":
+                    failed[name] = f"FAULT: {a.fault}"
+                elif a.state != "ENABLED":
+                    failed[name] = f"{a.state}"
+                elif not a.is_homed:
+                    if not a.is_busy:
                         failed[name] = "stopped before it was homed"
                     else:
                         waiting.append(name)

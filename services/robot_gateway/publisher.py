@@ -23,7 +23,7 @@ from typing import Any
 import nats.errors
 from pydantic import BaseModel, ValidationError
 
-from services.robot_gateway.arm import arm_poses
+from services.robot_gateway.outputs import arm_poses
 from shared import topics
 from shared.bus import Bus
 from shared.errors import AramisError

@@ -181,9 +181,9 @@ async def test_move_cp_reaches_the_pose_and_measured_cp_reports_it(sim: Simulate
     kin = arm_kinematics(sim.cell, "arm1")
     home_tip = straight_instrument_pose(kin)
     await wait_for(lambda: rt.T_0_V is not None, "a measured pose")
-    cp = rt.status()["measured_cp"]
-    np.testing.assert_allclose(cp["tip"]["position"], home_tip[:3, 3], atol=1e-4)
-    assert cp["tip"]["frame"] == cp["flange"]["frame"] == "0"
+    cp = rt.status().measured_cp
+    np.testing.assert_allclose(cp.tip.position, home_tip[:3, 3], atol=1e-4)
+    assert cp.tip.frame == cp.flange.frame == "0"
     # 2 cm deeper along the shaft, the same orientation, the jaw half open.
     target = straight_instrument_pose(kin, depth=0.09)
     await rt.move_cp(target, jaw=0.7)
@@ -191,10 +191,10 @@ async def test_move_cp_reaches_the_pose_and_measured_cp_reports_it(sim: Simulate
     ctl = sim.controllers["arm1"]
     await wait_for(lambda: bool(np.max(np.abs(ctl.q - rt.q_set)) < 1e-5), "the controller on the target")
     await wait_for(lambda: abs(rt.channel.measured[3] - 0.7) < 1e-3, "the jaw at 0.7 rad")  # type: ignore[union-attr]
-    tip = np.asarray(rt.status()["measured_cp"]["tip"]["position"])
+    tip = np.asarray(rt.status().measured_cp.tip.position)
     np.testing.assert_allclose(tip, target[:3, 3], atol=1e-4)
     # The flange lies on the shaft line through the port, a shaft length (0.45 m) before the wrist joint.
-    flange = np.asarray(rt.status()["measured_cp"]["flange"]["position"])
+    flange = np.asarray(rt.status().measured_cp.flange.position)
     shaft = target[:3, 0]
     wrist = target[:3, 3] - 0.009 * shaft
     np.testing.assert_allclose(flange, wrist - 0.45 * shaft, atol=1e-4)
@@ -264,7 +264,7 @@ async def test_servo_cp_streams_small_pose_steps(sim: SimulatedCell, streaming: 
     ctl = sim.controllers["arm1"]
     await wait_for(lambda: bool(np.max(np.abs(ctl.q - rt.q_set)) < 1e-5), "the controller on the setpoint")
     await ticks(rt, 2)
-    np.testing.assert_allclose(rt.status()["measured_cp"]["tip"]["position"], T[:3, 3], atol=1e-4)
+    np.testing.assert_allclose(rt.status().measured_cp.tip.position, T[:3, 3], atol=1e-4)
 
 
 async def test_cartesian_commands_that_cannot_be_done_name_the_field(gateway: Gateway) -> None:
@@ -297,7 +297,7 @@ async def test_jaw_open_and_close_reach_the_drives(sim: SimulatedCell, gateway: 
     drives = sim.drives["arm1"]
     await rt.jaw(open=True)
     await wait_for(lambda: abs(instrument_joints_from_wheels(drives.wheels)[3] - hi) < 1e-3, "the jaw open")
-    await wait_for(lambda: abs(rt.status()["instrument"]["measured_js"][3] - hi) < 1e-3, "measured jaw open")
+    await wait_for(lambda: abs(rt.status().instrument.measured_js[3] - hi) < 1e-3, "measured jaw open")
     await rt.jaw(angle=0.5)
     await wait_for(lambda: abs(instrument_joints_from_wheels(drives.wheels)[3] - 0.5) < 1e-3, "the jaw at 0.5")
     await rt.jaw(open=False)
@@ -335,7 +335,7 @@ async def test_simulation_only_instrument_joints_follow_the_setpoint(tmp_path: P
         hi = load_cell("aramis").arm("arm1").instrument.jaw_limits[1]  # type: ignore[union-attr]
         await rt.jaw(open=True)
         await wait_for(lambda: abs(rt.channel.measured[3] - hi) < 1e-9, "the jaw open")  # type: ignore[union-attr]
-        assert rt.status()["measured_cf"] is None
+        assert rt.status().measured_cf is None
     finally:
         await gw.stop()
 
@@ -358,7 +358,7 @@ async def test_pressing_into_the_tissue_is_measured_and_tare_is_refused_while_pr
     sim: SimulatedCell, gateway: Gateway
 ) -> None:
     rt = await homed(gateway)
-    await wait_for(lambda: rt.status()["measured_cf"] is not None, "forces")
+    await wait_for(lambda: rt.status().measured_cf is not None, "forces")
     gateway.tare("arm1")  # nothing touches the instrument at home
     home_pose = straight_instrument_pose(arm_kinematics(sim.cell, "arm1"))
     await rt.move_cp(pressing_pose(0.004))
@@ -378,7 +378,7 @@ async def test_pressing_into_the_tissue_is_measured_and_tare_is_refused_while_pr
     f_lateral = f_true - (f_true @ z_F) * z_F
     np.testing.assert_allclose(f_0, f_lateral, atol=0.05)
     assert np.linalg.norm(f_lateral) > 2 * TARE_MAX
-    shown = np.asarray(rt.status()["measured_cf"]["force"])
+    shown = np.asarray(rt.status().measured_cf.force)
     np.testing.assert_allclose(shown, f_lateral, atol=0.08)
     with pytest.raises(StateConflict) as refused:
         gateway.tare("arm1")
@@ -394,7 +394,7 @@ async def test_pressing_into_the_tissue_is_measured_and_tare_is_refused_while_pr
 
 async def test_the_tare_foot_switch_resets_every_offset(sim: SimulatedCell, gateway: Gateway) -> None:
     rt = gateway.arm("arm2")
-    await wait_for(lambda: rt.status()["measured_cf"] is not None, "forces")
+    await wait_for(lambda: rt.status().measured_cf is not None, "forces")
     assert sim.switches is not None
     await wait_for(lambda: not gateway.estop_pressed or gateway.switch_status.name == "OK", "the switch box")
     before = gateway.last_tare
@@ -504,7 +504,7 @@ async def test_a_servo_jp_stream_is_followed_then_holds_and_its_samples_become_m
         await send(b'{"command": "servo_jp", "position": [1, 2]}')
         await send(b"not json")
         await send(json.dumps({"command": "servo_jp", "position": beyond.tolist()}).encode())
-        assert rt.stream_rejections == 3 and rt.status()["counters"]["stream_rejections"] == 3
+        assert rt.stream_rejections == 3 and rt.status().counters.stream_rejections == 3
         np.testing.assert_array_equal(rt.q_set, target)  # nothing moved on them
         await ticks(rt, 20)
         built = [message(kind, args) for kind, args in gw.take_samples()]

@@ -11,6 +11,7 @@ from __future__ import annotations
 import contextlib
 from collections.abc import AsyncIterator
 from pathlib import Path
+from types import SimpleNamespace
 from typing import Any
 
 import httpx
@@ -163,16 +164,17 @@ async def test_an_arm_that_cannot_start_fails_the_start_and_names_itself(
 class _Arms:
     """A control client's state as the homing wait reads it (for :meth:`OnlineControl._homed` alone)."""
 
-    def __init__(self, states: dict[str, list[dict[str, Any]]]) -> None:
+    def __init__(self, states: dict[str, list[SimpleNamespace]]) -> None:
         self.states = states  # arm -> the states it reports, one per look, the last one kept
 
-    def arm(self, name: str) -> dict[str, Any]:
+    def arm(self, name: str) -> SimpleNamespace:
         seq = self.states[name]
         return seq.pop(0) if len(seq) > 1 else seq[0]
 
 
-def _state(state: str, homed: bool, busy: bool, fault: str | None = None) -> dict[str, Any]:
-    return {"state": state, "is_homed": homed, "is_busy": busy, "fault": fault}
+def _state(state: str, homed: bool, busy: bool, fault: str | None = None) -> SimpleNamespace:
+    """The fields of an :class:`~services.robot_gateway.status.ArmStatus` the homing wait reads."""
+    return SimpleNamespace(state=state, is_homed=homed, is_busy=busy, fault=fault)
 
 
 async def test_the_homing_wait_names_an_arm_that_faults_on_the_way_and_waits_for_the_others() -> None:

@@ -89,8 +89,8 @@ async def test_the_issues_move_jp_to_zero_on_arm3_is_refused_and_nothing_moves(
     await world_caught_up(sim)
     np.testing.assert_allclose(sim.controllers["arm3"].q, before, atol=1e-6)  # the controller never moved
     assert sim.world.port_max_distance("arm3") < TOL3
-    port = rt.status()["port"]
-    assert port["inserted"] is True and port["tolerance"] == TOL3 and port["port"] == "assistant"
+    port = rt.status().port
+    assert port.inserted is True and port.tolerance == TOL3 and port.port == "assistant"
 
 
 async def test_the_rest_api_answers_422_naming_time_and_distance(sim: SimulatedCell, tmp_path: Path) -> None:
@@ -175,7 +175,7 @@ async def test_a_stream_that_levers_the_shaft_off_its_port_is_stopped_under_cont
     await settled(sim, rt)
     await world_caught_up(sim)
     assert sim.world.port_max_distance("arm1") < TOL1 + STOP_MARGIN
-    assert rt.status()["port"]["distance"] < TOL1 + STOP_MARGIN
+    assert rt.status().port.distance < TOL1 + STOP_MARGIN
 
 
 async def test_a_stream_target_off_the_port_is_refused_and_the_arm_stays_on_it(
@@ -217,8 +217,8 @@ async def test_with_the_tip_above_its_port_a_joint_move_is_free_and_the_state_sa
         await wait_for(lambda: not rt.sm.is_busy, f"retraction {k}")
     await settled(sim, rt)
     await world_caught_up(sim)
-    port = rt.status()["port"]
-    assert port["inserted"] is False and port["depth"] < -0.04
+    port = rt.status().port
+    assert port.inserted is False and port.depth < -0.04
     assert not sim.world.port_inserted("arm3")
     swing = rt.q_set + np.array([0.3, 0.0, 0.0, 0.0, 0.0, 0.0])  # sideways: refused while inserted
     await rt.move_jp(swing)
@@ -226,5 +226,5 @@ async def test_with_the_tip_above_its_port_a_joint_move_is_free_and_the_state_sa
     await settled(sim, rt)
     await world_caught_up(sim)
     np.testing.assert_allclose(sim.controllers["arm3"].q, swing, atol=1e-5)
-    assert rt.status()["port"]["inserted"] is False and not sim.world.port_inserted("arm3")
+    assert rt.status().port.inserted is False and not sim.world.port_inserted("arm3")
     assert sim.world.port_distance("arm3") > 0.05  # far off the port: the constraint was lifted
