@@ -194,6 +194,15 @@ class ForceSensorConfig(_Model):
       (thesis 2.6, 4.1) stay well below that.
 
     ``None`` switches the check off (a sensor used for recording only).
+
+    ``silent_timeout`` is the force limit's watchdog: while the arm is enabled
+    and the limit is on, an amplifier whose newest value is older than this
+    stops the arm under control and latches a FAULT, because a force nobody
+    measures is a force nobody limits. The default of 0.1 s: a tip pressing at
+    a brisk 5 cm/s into the cell's tissue (300 N/m) gains 1.5 N in it, within
+    the 2.19 N between the 6 N limit and the 8.19 N the 16-bit amplifier can
+    still read; it is also the switch box's fail-safe on the same CAN bus. The
+    amplifier sends a value every 0.8 ms (1220 per second).
     """
 
     _angle_fields: ClassVar[frozenset[str]] = frozenset({"gauge_mount_angle"})
@@ -205,6 +214,13 @@ class ForceSensorConfig(_Model):
     rate: float = Field(default=1220.0, gt=0, le=1220.0, description="values per second per channel")
     max_force: float | None = Field(
         default=6.0, gt=0, allow_inf_nan=False, description="N: a larger tared force stops the arm, faults it (above)"
+    )
+    silent_timeout: float = Field(
+        default=0.1,
+        gt=0,
+        le=10.0,
+        allow_inf_nan=False,
+        description="s: an amplifier silent for longer stops an enabled arm whose force limit is on (above)",
     )
 
 

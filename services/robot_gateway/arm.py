@@ -69,7 +69,8 @@ Choices the thesis leaves open, and why:
   controller's watchdog raise one).
 * **A force above the limit is a controlled stop, then FAULT**, like an
   instrument fault, and the instrument holds too (a closing jaw may be what
-  presses). The readings of a tick are judged after its write, so the stop
+  presses); so is a silent amplifier while the limit is on (the limit could
+  not be judged). The readings of a tick are judged after its write, so the stop
   starts with the next setpoint (see :mod:`services.robot_gateway.instrument`
   for the limit after an enable).
 * **Poses every 2nd tick, forces every tick** (:mod:`services.robot_gateway.outputs`).
@@ -159,6 +160,9 @@ PORT_CHECK_CHUNK = 64
 #: The instrument joints of a move reach their speed in this time (s): the drives accelerate their
 #: wheels at up to ~500 rad/s² (small DC servos, thesis 2.6), 6 rad/s in 20 ms is 300 rad/s².
 INSTRUMENT_RAMP = 0.02
+
+#: How long an enable waits for the force amplifier's first values, s (it sends 1220 a second once configured).
+AMPLIFIER_WAIT = 0.5
 
 _WRITING = (OperatingState.ENABLED, OperatingState.PAUSED)
 
@@ -436,8 +440,8 @@ class ArmRuntime:
                 ch.step(now)  # feed the drives' watchdog with the held setpoint
         if ch is not None:
             forces = self.outputs.poses_and_forces(self.timing.ticks, now, stamp, self.measured)
-            if forces and self.sm.state in _WRITING and self._fault_after_stop is None:
-                why = ch.force_limit()
+            if self.sm.state in _WRITING and self._fault_after_stop is None:
+                why = ch.force_limit() if forces else ch.force_silence(now)
                 if why is not None:
                     log.error("%s: %s: controlled stop, then FAULT", self.name, why)
                     self.stop(fault=why)
@@ -631,6 +635,7 @@ class ArmRuntime:
             if self.adapter.lifecycle is Lifecycle.UNCONFIGURED:
                 await self.adapter.configure()
             if self.channel is not None:
+                await self._amplifier_heard(self.channel)
                 # First: the drives are fed from the moment they are enabled (see the tick), while the
                 # controller's real-time mode starts writing only once the arm is ENABLED.
                 try:
@@ -653,6 +658,15 @@ class ArmRuntime:
             self._fault_after_stop = None
             self.motion.clear()
             self.sm.enable()
+
+    async def _amplifier_heard(self, ch: InstrumentChannel) -> None:
+        """Wait up to ``AMPLIFIER_WAIT`` for the amplifier's values (just configured, it starts sending);
+        HardwareError naming ``force_sensor`` if it stays silent: the force limit could not be judged."""
+        deadline = time.monotonic() + AMPLIFIER_WAIT
+        while (silent := ch.force_silence(time.monotonic())) is not None:
+            if time.monotonic() > deadline:
+                raise HardwareError(f"arm {self.name}: {silent}", field="force_sensor")
+            await asyncio.sleep(self.period)
 
     async def disable(self) -> None:
         """Controlled stop, then leave the real-time mode (-> DISABLED; FAULT stays FAULT)."""

@@ -49,6 +49,12 @@ Choices the thesis leaves open, and why:
   above the gauges' noise, ~1 mN, and the drive wires' disturbance, ~20 mN at
   full finger speed), so a withdrawal goes on and a deeper press stops again;
   once the force has been at or below the limit, the limit alone counts.
+* **A silent amplifier stops the arm too** (:meth:`InstrumentChannel.force_silence`):
+  with the limit on, an enabled arm whose amplifier's newest value is older
+  than ``ForceSensorConfig.silent_timeout`` (0.1 s) stops under control and
+  latches a FAULT naming the silence; ``enable`` waits up to 0.5 s for the
+  amplifier's values and refuses (503) while it stays silent. Without the watchdog a pulled amplifier cable would
+  switch the limit off unnoticed.
 """
 
 from __future__ import annotations
@@ -293,6 +299,21 @@ class InstrumentChannel:
         if allowed > limit:
             why += f" (above the {limit:g} N limit since the enable, where the force may only fall)"
         return why
+
+    def force_silence(self, now: float) -> str | None:
+        """Why the arm must stop because the force limit cannot be judged (None if it can; module docstring).
+
+        The amplifier's newest value is older than the sensor's ``silent_timeout`` at ``now``
+        (``time.monotonic()``): only while the limit is on and the amplifier is read.
+        """
+        if self.force is None or self.sensor is None or self.max_force is None:
+            return None
+        age = now - self.force_stamp
+        if age <= self.sensor.silent_timeout:
+            return None
+        if self.force_newest is None:
+            return "force sensor silent: no value from its amplifier yet; the force limit cannot be judged"
+        return f"force sensor silent for {1e3 * age:.0f} ms; the force limit cannot be judged"
 
     def _remember(self, f_G: FloatArray, stamps: FloatArray) -> None:
         k = f_G.shape[0]

@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import math
 import re
+import time
 from collections.abc import AsyncIterator, Callable
 from dataclasses import dataclass
 from pathlib import Path
@@ -39,7 +40,7 @@ from services.robot_gateway.arm import ArmRuntime
 from services.robot_gateway.gateway import Gateway
 from services.robot_gateway.settings import GatewaySettings
 from shared.cell import CellConfig, arm_kinematics, home_postures, load_cell
-from shared.errors import StateConflict
+from shared.errors import HardwareError, StateConflict
 from shared.kinematics.chain import straight_instrument_pose
 from shared.schemas.state import OperatingState
 from tests.waiting import wait_for
@@ -190,6 +191,10 @@ def _switch_box_silent(rig: Rig, on: bool) -> None:
     rig.sim.switches.faults.silent = on
 
 
+def _amplifier_silent(rig: Rig, on: bool) -> None:
+    rig.sim.amplifiers[ARM].faults.silent = on
+
+
 def _nothing(rig: Rig) -> None:
     """Nothing to clear at the device: a latched alarm is cleared by the reset (RSTALRM)."""
 
@@ -214,6 +219,12 @@ FAULTS = {
     "joint-limit alarm": Fault(
         lambda r: r.ctl.joint_limit_alarm(3), _nothing, r"controller fault: \d{4}: Joint out of range: J3"
     ),
+    # The force limit's watchdog: a force nobody measures is a force nobody limits.
+    "amplifier silent": Fault(
+        lambda r: _amplifier_silent(r, True),
+        lambda r: _amplifier_silent(r, False),
+        r"force sensor silent for \d+ ms; the force limit cannot be judged",
+    ),
     # The switch box's fail-safe: its silence counts as the emergency stop pressed.
     "switch box silent": Fault(
         lambda r: _switch_box_silent(r, True),
@@ -237,6 +248,29 @@ async def test_a_fault_is_reported_cleared_at_the_device_reset_and_the_arm_moves
     finally:
         fault.clear(rig)
     await reset_enable_home_move(rig)
+
+
+async def test_an_arm_whose_amplifier_is_silent_is_not_enabled_and_is_once_it_sends_again(rig: Rig) -> None:
+    rt = await enabled_and_homed(rig)
+    _amplifier_silent(rig, True)
+    try:
+        await wait_for(lambda: rt.state is OperatingState.FAULT, "FAULT for the silent amplifier")
+        # stopped where it stood: nothing was moving, and nothing moves after
+        await rt.reset()
+        with pytest.raises(HardwareError) as refused:
+            await rt.enable()
+        assert refused.value.field == "force_sensor" and "force sensor silent" in refused.value.message
+        assert rt.state is OperatingState.DISABLED and not rig.ctl.realtime
+        assert rt.channel is not None and not rt.channel.drive_active
+    finally:
+        _amplifier_silent(rig, False)
+    await wait_for(lambda: rt.channel is not None and rt.channel.force_silence(time.monotonic()) is None, "values")
+    await enabled_and_homed(rig)
+    target = home_postures(rig.sim.cell)[ARM][0] + STEP
+    await rt.move_jp(target)
+    await wait_for(lambda: not rt.sm.is_busy, "the move after the recovery", timeout=10.0)
+    np.testing.assert_allclose(await settled(rig.ctl, target), target, atol=SETTLED)
+    assert rt.state is OperatingState.ENABLED, rt.sm.fault
 
 
 # -- the force limit ---------------------------------------------------------------------------------
