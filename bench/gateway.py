@@ -23,15 +23,20 @@ instrument on its port. Two windows of ``--seconds`` each:
 
 The numbers:
 
-* ``missed_cycles``: controller cycles in the real-time mode that got no fresh
-  MOVE, summed over the four simulated controllers over the window.
+* ``missed_cycles``: controller cycles of the window that got no fresh MOVE,
+  summed over the four simulated controllers: the real-time cycles without one,
+  plus, for a controller that left the real-time mode during the window (its
+  arm faulted), every cycle of the window it did not run (``seconds / 7.11 ms``
+  less the cycles it ran), so that a fault never reads as fewer misses.
 * ``setpoint_latency``: from the control process accepting a streamed
   ``servo_jp`` (checks done, the stream's target replaced) to its first write
   after it, which carries the first setpoint tracking the new target; over every
   accepted target of every arm in the window (``GET /api/timing``, ``all``).
 * ``tick_lateness``: how late each control tick started against its absolute
   3 ms deadline, over every tick of every arm in the window.
-* ``faults``: arms in FAULT at the end of the window; ``estops``: presses of
+* ``faults``: arms in FAULT at the end of the window (each window starts with
+  every arm enabled at its home posture: one that faulted before is reset,
+  enabled and moved home first); ``estops``: presses of
   the emergency stop the gateway saw (its ``aramis.gateway.switch.emergency_stop.state``
   messages with ``pressed``) during the window; nobody presses it here, so each
   is the switch box's fail-safe taking silence for a press.
@@ -191,12 +196,41 @@ async def _window(
     faulted = {a["arm"]: a["fault"] for a in arms if a["state"] == "FAULT"}
     if faulted:
         print(f"  {name} faulted: {faulted}")
+    expected = int(seconds / CYCLE)
     return {
-        "missed": sum((after[n] - before[n]).missed for n in after),
+        "missed": sum((after[n] - before[n]).missed + max(0, expected - (after[n] - before[n]).cycles) for n in after),
         "timing": timing["all"],
         "faults": len(faulted),
         "estops": sum(1 for t in estops if t >= t0),
     }
+
+
+async def _ready(client: httpx.AsyncClient, homes: dict[str, np.ndarray], until: float) -> None:
+    """Every arm ENABLED, homed and standing at its home posture: an arm a fault stopped (in the previous
+    window) is reset once the emergency stop is released, enabled and moved home."""
+
+    async def arm_state(arm: str) -> dict[str, Any]:
+        state: dict[str, Any] = (await client.get(f"/api/arms/{arm}")).json()
+        return state
+
+    for arm, home in homes.items():
+        while True:
+            a = await arm_state(arm)
+            at_home = bool(np.max(np.abs(np.asarray(a["setpoint_js"]) - home)) < 1e-6)
+            if a["state"] == "ENABLED" and a["is_homed"] and not a["is_busy"] and a["source"] == "hold" and at_home:
+                break
+            if time.monotonic() > until:
+                raise SystemExit(f"{arm} did not get ready: {a['state']} {a['fault']}")
+            if a["state"] == "FAULT":
+                await client.post(f"/api/arms/{arm}/reset")  # 409 while the emergency stop is pressed: again
+            elif a["state"] == "DISABLED":
+                await client.post(f"/api/arms/{arm}/enable")
+            elif a["state"] == "ENABLED" and not a["is_busy"] and a["source"] == "hold":
+                if not a["is_homed"]:
+                    await client.post(f"/api/arms/{arm}/home")
+                else:
+                    await client.post(f"/api/arms/{arm}/move_jp", json={"position": home.tolist()})
+            await asyncio.sleep(0.1)
 
 
 async def _run(seconds: float) -> None:
@@ -243,23 +277,20 @@ async def _run(seconds: float) -> None:
             await nc.subscribe(topics.switch_state("emergency_stop"), cb=on_switch)
             async with httpx.AsyncClient(base_url=url, timeout=30.0) as client:
                 names = [a.name for a in cell.arms]
-                for arm in names:
-                    for command in ("enable", "home"):
-                        r = await client.post(f"/api/arms/{arm}/{command}")
-                        if r.status_code != 200:
-                            raise SystemExit(f"{arm} {command}: {r.status_code} {r.text}")
-                while not all(
-                    a["is_homed"] and not a["is_busy"] for a in (await client.get("/api/arms")).json()["data"]
-                ):
-                    if time.monotonic() > end + 30.0:
-                        raise SystemExit("the arms did not home")
-                    await asyncio.sleep(0.05)
                 homes = {name: home_postures(cell)[name][0] for name in names}
-                cpu0, sim0 = cpu_times(), _proc_cpu(sim.pid)
-                wall0 = time.perf_counter()
-                quiet = await _window("stream", seconds, nc, client, sim_url, homes, estops, None)
-                loaded = await _window("load", seconds, nc, client, sim_url, homes, estops, url)
-                sim_cpu = (_proc_cpu(sim.pid) - sim0) / (time.perf_counter() - wall0)
+                await _ready(client, homes, time.monotonic() + 60.0)
+                cpu0 = cpu_times()
+                sim_time = 0.0
+                windows = []
+                for name, load_url in (("stream", None), ("load", url)):
+                    await _ready(client, homes, time.monotonic() + 60.0)
+                    sim_before, wall_before = _proc_cpu(sim.pid), time.perf_counter()
+                    windows.append(await _window(name, seconds, nc, client, sim_url, homes, estops, load_url))
+                    sim_time += time.perf_counter() - wall_before
+                    sim_cpu_s = _proc_cpu(sim.pid) - sim_before
+                    windows[-1]["sim_cpu_s"] = sim_cpu_s
+                quiet, loaded = windows
+                sim_cpu = (quiet["sim_cpu_s"] + loaded["sim_cpu_s"]) / sim_time
                 cpu1 = cpu_times()
                 gw_cpu = sum(_proc_cpu(p) for p in _tree(gateway.pid))
             await nc.close()
