@@ -79,6 +79,9 @@ Choices the thesis leaves open, and why:
   previous setpoint to the new one with the compiled chain
   (:class:`~shared.kinematics.compiled.ArmPoses`); the previous setpoint's
   numbers are kept, so it costs one forward chain per tick.
+* **A planner asks for the bound itself** (:meth:`PortGuard.segment_bound`: the two ends' distances and
+  the segment's bound, whether or not it can be inserted), to place the waypoints of a path about the port
+  (:mod:`~services.robot_gateway.core.port_path`); it leaves the numbers the tick keeps alone.
 * **Braking ahead for streams** (:meth:`PortGuard.check_stop`): a stream
   setpoint is also refused when the controlled stop that would follow it (the
   :class:`~services.robot_gateway.core.motion.StopProfile` from it and its
@@ -243,13 +246,18 @@ class PortGuard:
 
     # -- the segment rule ----------------------------------------------------------------
 
+    def _bound(self, d_a: float, s_a: float, d_b: float, s_b: float, S: float) -> float:
+        """The distance bound of the segment (module docstring), m."""
+        R = self.radius + max(abs(s_a), abs(s_b))
+        return max(d_a, d_b) + (R * S * S + 2.0 * abs(s_b - s_a) * S) / 8.0
+
     def _segment_rule(self, d_a: float, s_a: float, d_b: float, s_b: float, S: float) -> float | None:
         R = self.radius + max(abs(s_a), abs(s_b))
         s_low = min(s_a, s_b) - (3.0 * R + d_a + R * S) * S * S / 8.0
         d_low = 0.5 * (d_a + d_b - R * S)
         if not (s_low < self.reach and d_low < CAPTURE_RADIUS):
             return None  # no point of the segment can be inserted
-        bound = max(d_a, d_b) + (R * S * S + 2.0 * abs(s_b - s_a) * S) / 8.0
+        bound = self._bound(d_a, s_a, d_b, s_b, S)
         limit = max(self.tolerance, d_a) if self._inserted(d_a, s_a) else self.tolerance
         return bound if bound > limit else None
 
@@ -258,6 +266,15 @@ class PortGuard:
             f"{what} would take the shaft axis {distance * 1e3:.3g} mm from the port {self.name!r}, "
             f"more than its tolerance of {self.tolerance * 1e3:.3g} mm"
         )
+
+    def segment_bound(self, q_a: FloatArray, q_b: FloatArray) -> tuple[float, float, float]:
+        """``(d_a, d_b, bound)``: the distances of the shaft axis from the port at the joints ``q_a`` and
+        ``q_b`` (both (6,), finite) and the bound of the distance along the straight joint-space segment
+        between them (module docstring), m; whether or not the segment can be inserted. Compiled; the
+        numbers :meth:`check_step` keeps are left alone, so a planner may call it between two ticks."""
+        d_a, s_a = self.shaft(q_a)
+        d_b, s_b, S = self._step(q_b, q_a)
+        return d_a, d_b, self._bound(d_a, s_a, d_b, s_b, S)
 
     # -- checks --------------------------------------------------------------------------
 
