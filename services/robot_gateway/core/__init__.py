@@ -10,9 +10,16 @@ What that thread decides, and can be tested without a device, lives here:
 * :mod:`.states`: :class:`~.states.ArmStateMachine`, the CRTK operating state
   (DISABLED, ENABLED, PAUSED, FAULT) of one arm, with homed and busy flags.
 * :mod:`.motion`: :class:`~.motion.JointMove`, the synchronized trapezoidal
-  move of ``move_jp``, and :class:`~.motion.StopProfile`, the controlled stop
-  (category 2) of ``pause`` and of a fault with power still on.
+  move of ``move_jp``, the tracking of a stream (:class:`~.motion.TrackingFilter`,
+  :class:`~.motion.SynchronizedTrackingFilter`), and
+  :class:`~.motion.StopProfile`, the controlled stop (category 2) of ``pause``
+  and of a fault with power still on.
 * :mod:`.port`: :class:`~.port.PortGuard`, the port constraint (thesis 3.3.4):
   an inserted instrument's shaft axis stays within the port's tolerance on the
   whole path between setpoints.
+* :mod:`.path_profile`: :class:`~.path_profile.SplinePath`, a C² joint path
+  through waypoints, and :class:`~.path_profile.PathProfile`, its time-optimal
+  motion within the joint limits and its stop along the path.
+* :mod:`.port_path`: :func:`~.port_path.plan_port_path`, the ``move_cp`` of an
+  inserted instrument as a path about its port, planned in chunks.
 """

@@ -1,4 +1,4 @@
-"""Joint-space motion profiles of the gateway: ``move_jp`` and the controlled stop (thesis 3.1, 3.5).
+"""Joint-space motion profiles of the gateway: ``move_jp``, stream tracking, the controlled stop (thesis 3.1, 3.5).
 
 The control thread of a manipulator samples one of these profiles every cycle
 (3 ms, thesis 3.5) and sends the sample through the
@@ -54,6 +54,44 @@ Choices the thesis leaves open, and why:
   acceleration checks by construction. A target that moves back towards the
   joint faster than it can brake is overshot (then approached again); the
   filter knows no joint limits, the guard judges the sample.
+* Synchronized tracking (:class:`SynchronizedTrackingFilter`). Joint by joint,
+  each joint lags its target by its own ``v² / 2a``, so during a stream the
+  joints are at different fractions of their way and the arm leaves the path
+  the targets lie on: for an instrument in its port, a ``servo_cp`` stream
+  turning the shaft about the port takes it off the port. The synchronized
+  filter moves all joints along the straight line to the target together: the
+  rate along the line is ``kappa = min_j min(|e_j| / dt, v_brake_j, v_max_j) /
+  |e_j|`` (each joint's speed of the per-joint rule over its distance ``e_j``;
+  :func:`braking_speed` is homogeneous in distance and ``a dt``, so the joint
+  with the largest ``|e_j| / a_j`` binds, as for a 1-D filter along the line),
+  the wanted velocity ``kappa e``, and the change of velocity towards it is
+  scaled by one factor ``mu = min(1, min_j a_j dt / |dv_j|)`` for all joints, so
+  that it keeps its direction. A velocity along the line stays along it, and on
+  the line the filter is the per-joint one of the binding joint: from rest (or
+  moving towards the target along the line) it reaches a fixed target on the
+  straight segment, exactly, without overshoot, in the binding joint's time.
+  ``|v| <= v_max`` (a mix of two velocities within it), ``|dv| <= a_max dt`` and
+  the discrete velocity hold per joint as before. The price: a velocity off the
+  line (the target turned) is turned onto it at the rate of the joint with the
+  least room, and the other joints brake no harder than that, so a target that
+  reverses while the arm moves fast is overshot by a little more than joint by
+  joint, then approached again. It lands only when every joint can land in the
+  same cycle. Its step is a compiled loop with a NumPy reference, like the
+  per-joint one. Measured on the ARAMIS cell's arm1 (its limits, 3 ms ticks,
+  the filter continuing from the written setpoint towards the newest target),
+  a stream of the home instrument turning 15 deg about its port from rest,
+  each pose solved nearest the previous one and sent at 50 or 100 Hz: the
+  largest distance of a written setpoint's shaft axis from the port, about a
+  basis x / z axis (the two rates alike within 10 %)::
+
+      rate        7 deg/s      14 deg/s     20 deg/s     30 deg/s     40 deg/s
+      per joint   0.55/0.63    1.8/2.1      3.3/4.2      7.0/9.5      11/17 mm
+      together    0.002/0.001  0.034/0.012  0.13/0.05    0.56/0.21    1.5/0.59 mm
+
+  Joint by joint the tick refuses the stream from about 12 deg/s on (its braking
+  look-ahead first; tolerance 2 mm); synchronized, no step or look-ahead up to
+  40 deg/s. At 50 deg/s about x the joints reach their velocity limits, the
+  target runs away from the arm and the line to it leaves the port (2.7 mm).
 * Exact endpoints. ``sample(0)`` returns ``q0`` and ``sample(duration)`` and
   later return ``q1`` bit for bit; the deceleration phase is computed from
   ``q1`` so that the last samples approach it without a rounding step, and
@@ -77,7 +115,7 @@ from shared.errors import InvalidInput
 from shared.jit import AVAILABLE, njit
 from shared.kinematics.transforms import FloatArray
 
-__all__ = ["JointMove", "StopProfile", "TrackingFilter", "braking_speed"]
+__all__ = ["JointMove", "StopProfile", "SynchronizedTrackingFilter", "TrackingFilter", "braking_speed"]
 
 
 def _vector(x: ArrayLike, name: str, n: int | None = None) -> FloatArray:
@@ -353,6 +391,109 @@ def _advance_kernel_py(
         v_out[i] = (q_new - q[i]) / dt
 
 
+class SynchronizedTrackingFilter(TrackingFilter):
+    """:class:`TrackingFilter` whose joints move together along the straight line to the target.
+
+    Same arguments and interface (``step``, ``advance``, ``reset``, ``q``, ``v``) and the same per-joint
+    guarantees, ``|v| <= v_max``, ``|v - v_prev| <= a_max dt``, ``v = (q - q_prev) / dt`` (module docstring,
+    "Synchronized tracking"); only the way to the target differs.
+    """
+
+    __slots__ = ()
+
+    def __init__(self, q0: ArrayLike, v_max: ArrayLike, a_max: ArrayLike, dt: float) -> None:
+        super().__init__(q0, v_max, a_max, dt)
+        if COMPILED:  # compile (or load) the kernel now, not in the first tick of a stream
+            n = self.q.shape[0]
+            _sync_kernel(self.q, self.q, self.v, self._adt, self.v_max, self.dt, np.empty(n), np.empty(n))
+
+    def advance(self, goal: FloatArray) -> tuple[FloatArray, FloatArray]:
+        """:meth:`TrackingFilter.advance`, synchronized: the compiled kernel, or its NumPy reference."""
+        if not COMPILED:
+            return self.advance_reference(goal)
+        q_new = np.empty_like(self.q)
+        v_new = np.empty_like(self.q)
+        _sync_kernel(goal, self.q, self.v, self._adt, self.v_max, self.dt, q_new, v_new)
+        self.q = q_new
+        self.v = v_new
+        return q_new, v_new
+
+    def advance_reference(self, goal: FloatArray) -> tuple[FloatArray, FloatArray]:
+        """:meth:`advance` in NumPy: the reference of the compiled kernel, and the path without numba."""
+        dt, adt = self.dt, self._adt
+        e = goal - self.q
+        dist = np.abs(e)
+        v_brake = braking_speed(dist, adt, dt)
+        moving = dist > 0.0
+        # each joint's fastest speed towards its target over its distance: the rate (1/s) of the whole line
+        speed = np.minimum(np.minimum(dist / dt, v_brake), self.v_max)
+        rates = np.where(moving, speed / np.where(moving, dist, 1.0), np.inf)
+        kappa = float(np.min(rates)) if moving.any() else 0.0
+        dv = kappa * e - self.v
+        big = np.abs(dv) > adt
+        mu = float(np.min(np.where(big, adt / np.where(big, np.abs(dv), 1.0), 1.0)))
+        v_new = self.v + mu * dv
+        v_land = e / dt
+        land = bool(np.all((np.abs(v_land) <= np.minimum(adt, self.v_max)) & (np.abs(v_land - self.v) <= adt)))
+        q_new = self.q + v_new * dt
+        past = (np.sign(goal - q_new) == -np.sign(e)) & (np.abs(goal - q_new) <= 1e-12 * (1.0 + np.abs(goal)))
+        q_new = np.where(land | past, goal, q_new)
+        v_new = (q_new - self.q) / dt
+        self.q = q_new
+        self.v = v_new
+        return q_new, v_new
+
+
+def _sync_kernel_py(
+    goal: FloatArray,
+    q: FloatArray,
+    v: FloatArray,
+    adt: FloatArray,
+    v_max: FloatArray,
+    dt: float,
+    q_out: FloatArray,
+    v_out: FloatArray,
+) -> None:
+    """:meth:`SynchronizedTrackingFilter.advance_reference` joint by joint, each operation as there (a
+    minimum is exact whatever its order); writes ``q_out`` and ``v_out``."""
+    n = q.shape[0]
+    kappa = np.inf
+    moving = False
+    for i in range(n):
+        e = goal[i] - q[i]
+        dist = abs(e)
+        if dist > 0.0:
+            u = dist / (adt[i] * dt)
+            m = np.floor((np.sqrt(8.0 * u + 1.0) - 1.0) * 0.5)
+            v_brake = adt[i] * (u + 0.5 * m * (m + 1.0)) / (m + 1.0)
+            rate = min(min(dist / dt, v_brake), v_max[i]) / dist
+            kappa = min(kappa, rate)
+            moving = True
+    if not moving:
+        kappa = 0.0
+    mu = 1.0
+    for i in range(n):
+        dv = kappa * (goal[i] - q[i]) - v[i]
+        if abs(dv) > adt[i]:
+            mu = min(mu, adt[i] / abs(dv))
+    land = True
+    for i in range(n):
+        v_land = (goal[i] - q[i]) / dt
+        if not (abs(v_land) <= min(adt[i], v_max[i]) and abs(v_land - v[i]) <= adt[i]):
+            land = False
+    for i in range(n):
+        e = goal[i] - q[i]
+        v_new = v[i] + mu * (kappa * e - v[i])
+        q_new = q[i] + v_new * dt
+        r = goal[i] - q_new
+        past = np.sign(r) == -np.sign(e) and abs(r) <= 1e-12 * (1.0 + abs(goal[i]))
+        if land or past:
+            q_new = goal[i]
+        q_out[i] = q_new
+        v_out[i] = (q_new - q[i]) / dt
+
+
 #: Whether :meth:`TrackingFilter.advance` runs the compiled kernel (numba imported).
 COMPILED = AVAILABLE
 _advance_kernel = njit(_advance_kernel_py)
+_sync_kernel = njit(_sync_kernel_py)
