@@ -57,6 +57,21 @@ Choices the thesis leaves open, and why:
   instrument is 409. The solve (~0.9 ms on the development machine) runs on
   the event loop in the command: a third of a control period, once per
   streamed pose; a stream far above 100 Hz would want it in a worker.
+* **move_cp of an inserted instrument goes about the port.** A joint-space
+  line between two poses about the port bends off it (0.6 mm at 5 deg, 8 mm at
+  15 deg, 41 mm at 30 deg), so the move_jp way would be refused for any real
+  reorientation. While the instrument is inserted, move_cp plans a
+  :class:`~services.robot_gateway.core.port_path.PortPath` instead: the shaft
+  axis turned about the port point, solved at waypoints close enough that the
+  port's own segment bound holds between them, a C2 spline through them and a
+  time-optimal profile within every joint's limits, checked on the tick's
+  3 ms grid (:mod:`services.robot_gateway.core.port_path` has the numbers: a
+  30 deg tilt, 60 solves, ~60 ms of planning, nanometres off the port). The
+  planner yields to the ticks after every solve; the path is then collision
+  checked as a move_jp's. The instrument joints follow the same profile, a
+  pause stops along the path and resume plans about the port again from where
+  the arm stopped. Not inserted (set-up, the tip above its port), move_cp is
+  the move_jp way.
 * **The instrument drives are fed whenever they are enabled**, also while the
   arm does not write (during ``enable`` before the controller's real-time mode
   runs, during ``disable`` until they are switched off): their watchdog
@@ -133,6 +148,7 @@ from services.robot_gateway.adapters.base import Lifecycle, RobotInterface, Stat
 from services.robot_gateway.core.checks import Rejection, SetpointGuard
 from services.robot_gateway.core.motion import JointMove
 from services.robot_gateway.core.port import PortGuard
+from services.robot_gateway.core.port_path import PortPath, port_path_steps
 from services.robot_gateway.core.states import ArmStateMachine
 from services.robot_gateway.instrument import InstrumentChannel
 from services.robot_gateway.outputs import ArmOutputs, CellLink, arm_poses
@@ -491,6 +507,7 @@ class ArmRuntime:
                 log.error("%s: the stop profile failed the guard; holding", self.name)
                 q_next, done = self.q_set, True
         status = self.adapter.write(now, self.period, q_next)
+        motion.wrote()
         if self._accepted_at is not None and motion.source is Source.STREAM:
             self.timing.setpoint(time.monotonic() - self._accepted_at)
             self._accepted_at = None
@@ -704,12 +721,23 @@ class ArmRuntime:
                 self.sm.resume()
                 return
             await self._wait_idle()
-            move = await self._plan_move(suspended.target, suspended.instrument)
+            path: PortPath | None = None
+            move: JointMove | None = None
+            if suspended.pose is not None and self.port is not None and self.channel is not None:
+                jaw = suspended.jaw if suspended.jaw is not None else float(self.channel.target[3])
+                path = await self._plan_about_port(self.port, self.channel, suspended.pose, jaw)
+            else:
+                move = await self._plan_move(suspended.target, suspended.instrument)
             if self.sm.state is not OperatingState.PAUSED:
                 raise StateConflict(f"arm {self.name}: the state changed during the check", field="state")
             self.motion.suspended = None
             self.sm.resume()
-            self._start_move(move, suspended.target, homing=suspended.homing, instrument=suspended.instrument)
+            if path is not None:
+                assert suspended.pose is not None and suspended.jaw is not None
+                self._start_path(path, suspended.pose, suspended.jaw, homing=suspended.homing)
+            else:
+                assert move is not None
+                self._start_move(move, suspended.target, homing=suspended.homing, instrument=suspended.instrument)
 
     async def home(self) -> None:
         """Move to the home posture (needs ENABLED, not homed); sets ``is_homed`` when it arrives."""
@@ -787,11 +815,21 @@ class ArmRuntime:
         await self.servo_jp(sol.q, instrument=sol.instrument_joints)
 
     async def move_cp(self, T_0_V: FloatArray, *, jaw: float | None = None) -> None:
-        """move_jp to the joints that put the virtual instrument at ``T_0_V`` (4, 4), frame 0."""
+        """Move the virtual instrument to ``T_0_V`` (4, 4), frame 0: about the port while the instrument is
+        inserted (a :class:`~services.robot_gateway.core.port_path.PortPath`), else move_jp to its joints."""
         ch = self._instrument("move_cp")
         self._require_motion_allowed()
-        sol = ch.solve(T_0_V, self.q_set, jaw)
-        await self.move_jp(sol.q, instrument=sol.instrument_joints)
+        if self.port is None or not self.port.state(self.q_set).inserted:
+            sol = ch.solve(T_0_V, self.q_set, jaw)
+            await self.move_jp(sol.q, instrument=sol.instrument_joints)
+            return
+        async with self._command_lock:
+            self._require_motion_allowed()
+            await self._refuse_if_moving()
+            jaw = float(ch.target[3]) if jaw is None else float(jaw)
+            path = await self._plan_about_port(self.port, ch, np.array(T_0_V, dtype=np.float64), jaw)
+            self._require_motion_allowed()
+            self._start_path(path, np.array(T_0_V, dtype=np.float64), jaw)
 
     async def jaw(self, *, angle: float | None = None, open: bool | None = None) -> None:
         """Set the jaw target: ``angle`` (rad) or ``open`` (to the upper / lower jaw limit)."""
@@ -818,6 +856,49 @@ class ArmRuntime:
             move = await self._plan_move(target, inst)
             self._require_motion_allowed()
             self._start_move(move, target, homing=False, instrument=inst)
+
+    async def _plan_about_port(self, port: PortGuard, ch: InstrumentChannel, T_0_V: FloatArray, jaw: float) -> PortPath:
+        """The move about the port from the current setpoint to ``T_0_V``, planned between the ticks (it yields
+        after every solve) and collision checked like a move_jp's path (module docstring)."""
+        if not ch.limits[3, 0] <= jaw <= ch.limits[3, 1]:
+            raise InvalidInput(
+                f"jaw = {jaw:.6g} rad is outside its limits [{ch.limits[3, 0]:g}, {ch.limits[3, 1]:g}] rad",
+                field="jaw",
+            )
+        q0 = self.q_set.copy()
+        steps = port_path_steps(
+            ch.kin,
+            q0,
+            ch.joints_set.copy(),
+            T_0_V,
+            guard=self.guard,
+            port=port,
+            jaw=jaw,
+            instrument_v_max=self._inst_v,
+            instrument_a_max=self._inst_a,
+        )
+        while True:
+            try:
+                next(steps)
+            except StopIteration as done:
+                path: PortPath = done.value
+                break
+            await asyncio.sleep(0)
+        if self.link.collision_enabled:
+            rejection = self.link.collides(self.name, path.q1)
+            if rejection is None:
+                times = np.arange(PATH_CHECK_SPACING, path.duration, PATH_CHECK_SPACING)
+                rejection = await self.link.path_collides(self.name, list(path.sample_batch(times)[0]))
+            if rejection is not None:
+                self._reject(rejection)
+                raise refusal_error(rejection)
+        if not np.array_equal(q0, self.q_set) or self.moving:
+            raise StateConflict(f"arm {self.name}: the arm moved during the check; try again", field="state")
+        return path
+
+    def _start_path(self, path: PortPath, pose: FloatArray, jaw: float, *, homing: bool = False) -> None:
+        self.motion.start_move(path, path.q1, homing=homing, instrument_move=path.instrument, pose=pose, jaw=jaw)
+        self.sm.set_busy(True)
 
     async def _refuse_if_moving(self) -> None:
         """StateConflict while a move or a stop runs or a stream moves the arm; waits out a last step."""

@@ -17,9 +17,13 @@ Sources:
   stops under control, wherever the filter was heading.
 * ``move`` (``move_jp``, ``move_cp``, ``home``, ``resume``): a
   :class:`~services.robot_gateway.core.motion.JointMove`, with the instrument's
-  own JointMove sampled at the same time (:meth:`Motion.instrument_setpoint`).
+  own JointMove sampled at the same time (:meth:`Motion.instrument_setpoint`);
+  or, for a ``move_cp`` of an inserted instrument, a
+  :class:`~services.robot_gateway.core.port_path.PortPath` about the port, which
+  carries the instrument joints along the same profile.
 * ``stop``: a :class:`~services.robot_gateway.core.motion.StopProfile` from the
-  current setpoint and velocity (a controlled stop), then ``hold``.
+  current setpoint and velocity (a controlled stop), then ``hold``; a PortPath
+  stops along its own path (:meth:`PortPath.stop`), from its last written sample.
 
 Choices, and why:
 
@@ -32,6 +36,17 @@ Choices, and why:
   a velocity above ``a_max * period`` becomes a StopProfile.
 * **The tracking filter continues from what was written**, whatever happened
   since its last step (a refused step, a stop), so the stream never jumps.
+* **A stream is tracked synchronized**
+  (:class:`~services.robot_gateway.core.motion.SynchronizedTrackingFilter`): all
+  joints move together along the line to the target, so a stream of targets
+  about the port stays on it (a 30 deg/s servo_cp tilt at 50-100 Hz within
+  0.6 mm, where joint-by-joint tracking left it by 7-9.5 mm and was refused from
+  ~12 deg/s; the numbers are in :mod:`~services.robot_gateway.core.motion`).
+* **A move about the port stops on its path.** A StopProfile keeps the joint
+  velocity ratios and so leaves the curved joint path of a PortPath: 3.7 mm off
+  the port from a 15 deg tilt at speed, 4.3 mm from 30 deg. The PortPath's own
+  stop brakes along the path (nanometres off the port, within the limits), from
+  the sample written last (:meth:`Motion.wrote`), ~1 ms to build.
 """
 
 from __future__ import annotations
@@ -42,7 +57,8 @@ from enum import StrEnum
 
 import numpy as np
 
-from services.robot_gateway.core.motion import JointMove, StopProfile, TrackingFilter
+from services.robot_gateway.core.motion import JointMove, StopProfile, SynchronizedTrackingFilter
+from services.robot_gateway.core.port_path import InstrumentAlong, PortPath
 from shared.kinematics.transforms import FloatArray
 
 #: A setpoint velocity below this (rad/s) counts as standing still.
@@ -63,6 +79,8 @@ class Suspended:
     target: FloatArray
     instrument: FloatArray | None
     homing: bool
+    pose: FloatArray | None = None  # a move about the port: its target pose, planned about the port again
+    jaw: float | None = None
 
 
 @dataclass(frozen=True, slots=True)
@@ -91,13 +109,16 @@ class Motion:
         self.source = Source.HOLD
         self.idle = asyncio.Event()  # set while the source is HOLD
         self.idle.set()
-        self._tracker = TrackingFilter(np.zeros(n), v_max, a_max, self.period)
+        self._tracker = SynchronizedTrackingFilter(np.zeros(n), v_max, a_max, self.period)
         self.stream_target: FloatArray | None = None
         self.stream_stamp = 0.0
-        self.profile: JointMove | StopProfile | None = None
+        self.profile: JointMove | StopProfile | PortPath | None = None
         self.profile_t = 0.0
+        self._written_t = 0.0  # the profile's clock at the newest written sample
         self.move_target: FloatArray | None = None
-        self.instrument_move: JointMove | None = None  # the instrument's part of the running move
+        self.move_pose: FloatArray | None = None  # a PortPath's target pose, and its jaw
+        self.move_jaw: float | None = None
+        self.instrument_move: JointMove | InstrumentAlong | None = None  # the instrument's part of the move
         self.homing = False  # the running move is the homing move
         self.suspended: Suspended | None = None
 
@@ -144,10 +165,18 @@ class Motion:
         self._set(Source.STREAM)
 
     def start_move(
-        self, move: JointMove, target: FloatArray, *, homing: bool, instrument_move: JointMove | None
+        self,
+        move: JointMove | PortPath,
+        target: FloatArray,
+        *,
+        homing: bool,
+        instrument_move: JointMove | InstrumentAlong | None,
+        pose: FloatArray | None = None,
+        jaw: float | None = None,
     ) -> None:
         self.profile = move
-        self.profile_t = 0.0
+        self.profile_t = self._written_t = 0.0
+        self.move_pose, self.move_jaw = pose, jaw
         self.move_target = target
         self.homing = homing
         self.stream_target = None
@@ -155,15 +184,25 @@ class Motion:
         # after _set, which drops the instrument part of anything but a move
         self.instrument_move = instrument_move
 
+    def wrote(self) -> None:
+        """The sample :meth:`next` gave last was written (a stop along a PortPath starts there)."""
+        self._written_t = self.profile_t
+
     def stop(self, q_set: FloatArray, v_set: FloatArray) -> Ended:
         """Replace the source by a stop from ``q_set`` at ``v_set`` (a hold when at rest); what it replaced."""
         ended = Ended(self.source, self.homing, None, self.instrument_move is not None)
+        path = self.profile if self.source is Source.MOVE and isinstance(self.profile, PortPath) else None
         self.homing = False
         self.instrument_move = None
         self.stream_target = None
-        if np.any(np.abs(v_set) > AT_REST):
+        if path is not None and np.any(np.abs(v_set) > AT_REST):
+            # along the path, from the sample written last (= q_set): the shaft stays on its port
+            self.profile = path.stop(min(self._written_t, path.duration))
+            self.profile_t = self._written_t = 0.0
+            self._set(Source.STOP)
+        elif np.any(np.abs(v_set) > AT_REST):
             self.profile = StopProfile(q_set, v_set, self.a_max)
-            self.profile_t = 0.0
+            self.profile_t = self._written_t = 0.0
             self._set(Source.STOP)
         else:
             self.profile = None
@@ -182,10 +221,12 @@ class Motion:
 
     def suspend(self) -> Suspended | None:
         """The running move as a pause leaves it, to resume later (None unless a move runs)."""
-        if self.source is not Source.MOVE or not isinstance(self.profile, JointMove) or self.move_target is None:
+        if self.source is not Source.MOVE or self.move_target is None:
+            return None
+        if not isinstance(self.profile, (JointMove, PortPath)):
             return None
         instrument = None if self.instrument_move is None else self.instrument_move.q1.copy()
-        return Suspended(self.move_target, instrument, self.homing)
+        return Suspended(self.move_target, instrument, self.homing, self.move_pose, self.move_jaw)
 
     def clear(self) -> None:
         """Drop everything, hold (a fault: nothing is written any more)."""
