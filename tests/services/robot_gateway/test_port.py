@@ -33,8 +33,9 @@ CELL = load_cell("aramis")
 TOL3 = next(p.tolerance for p in CELL.ports if p.name == "assistant")
 TOL1 = next(p.tolerance for p in CELL.ports if p.name == "right")
 #: What a stop after a refused stream step may add to the simulated distance, m: the braking path's bend off
-#: the judged end (second order, ~0.03 mm at these speeds), the simulated servo's lag cutting the corner of
-#: the setpoint path, and the world's 100 Hz sampling. Half a millimetre, a quarter of the tolerance.
+#: the judged end (second order, ~0.03 mm at these speeds), the simulated controller's command filter cutting
+#: the corner of the setpoint path and its joints settling on the stop each on its own, and the world's 100 Hz
+#: sampling. Half a millimetre, a quarter of the tolerance.
 STOP_MARGIN = 0.0005
 #: Stream timeout of the streaming test, s (see test_cartesian: a loaded machine must not turn it stale).
 TOLERANT_TIMEOUT = 0.3
@@ -136,18 +137,14 @@ async def test_cartesian_and_joint_moves_about_the_port_pass_and_stay_on_it(
     assert sim.world.port_inserted("arm1")
     assert sim.world.port_distance("arm1") < TOL1  # standing: the simulator's joints on the port
     assert rt.last_rejection is None
-    # On the way, the simulated joints lag the setpoints (the servo's per-joint tracking): see the next test.
+    # On the way: see the next test.
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="the simulated servo tracks each joint on its own (services/device_sim/servo.py): during a 4 degree "
-    "move about the port whose setpoints stay within 0.6 mm of it, its joints leave the joint-space line and "
-    "the shaft passes ~5 mm from the port; the servo model must follow a synchronized command synchronously",
-)
 async def test_the_simulated_joints_stay_on_the_port_during_a_move_about_it(
     sim: SimulatedCell, gateway: Gateway
 ) -> None:
+    """The setpoints of the 4 degree move pass within 0.6 mm of the port; the simulated controller follows
+    them on their joint-space path (services/device_sim/servo.py), so its shaft does too, on the way."""
     rt = await _moved_about_the_port(sim, gateway)
     await settled(sim, rt)
     await world_caught_up(sim)
