@@ -11,14 +11,28 @@ from pathlib import Path
 from typing import Any
 
 import httpx
+import numpy as np
 import pytest
 
 from services.device_sim.host import SimulatedCell
+from services.device_sim.servo import JointServo
 from services.device_sim.settings import DeviceSimSettings
+from services.robot_gateway.core.motion import SynchronizedTrackingFilter, TrackingFilter
 from shared.cell import CellConfig, load_cell
 from tests.system import free_port
 
 REPO = Path(__file__).resolve().parents[3]
+
+
+@pytest.fixture(scope="session", autouse=True)
+def compiled_kernels() -> None:
+    """The numba kernels of the control tick and the simulated servo compiled (or loaded from numba's cache)
+    before any test's loops run: on a fresh checkout a compile takes seconds, and one inside a test that runs
+    the simulated cell in its loop stalls the simulated switch box into the emergency stop."""
+    q = np.zeros(6)
+    JointServo(q, np.tile([-1.0, 1.0], (6, 1)), np.ones(6), np.ones(6))
+    for cls in (TrackingFilter, SynchronizedTrackingFilter):
+        cls(q, np.ones(6), np.ones(6), 0.003).advance(np.full(6, 0.1))
 
 
 @pytest.fixture
