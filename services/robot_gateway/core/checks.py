@@ -78,8 +78,8 @@ def _fmt_pair(value: float, limit: float) -> tuple[str, str]:
     return f"{value!r}", f"{limit!r}"
 
 
-def _vector(x: ArrayLike, n: int, name: str) -> FloatArray:
-    """A finite float vector of shape (n,) from trusted configuration, or InvalidInput."""
+def finite_vector(x: ArrayLike, n: int, name: str) -> FloatArray:
+    """A finite float vector of shape (n,) (configuration, a planner's inputs), or InvalidInput naming ``name``."""
     try:
         arr = np.array(x, dtype=np.float64)
     except (TypeError, ValueError) as exc:
@@ -140,8 +140,8 @@ class SetpointGuard:
                     field="limits",
                     joint=j,
                 )
-        v = _vector(v_max, n, "v_max")
-        a = _vector(a_max, n, "a_max")
+        v = finite_vector(v_max, n, "v_max")
+        a = finite_vector(a_max, n, "a_max")
         if not np.all(v > 0.0):
             raise InvalidInput(f"v_max must be positive, got {v.tolist()}", field="v_max")
         if not np.all(a > 0.0):

@@ -109,7 +109,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import ArrayLike
 
-from services.robot_gateway.core.checks import SetpointGuard
+from services.robot_gateway.core.checks import SetpointGuard, finite_vector
 from services.robot_gateway.core.path_profile import PathProfile, SplinePath, plan_profile, tick_times
 from services.robot_gateway.core.port import PortGuard
 from shared.errors import Infeasible, InvalidInput, JointLimitViolation, KinematicsError, PlanningError, Singular
@@ -260,18 +260,6 @@ class _Waypoint:
     roll: float  # the trocar's total shaft roll gamma_M, the next solve's hint
 
 
-def _vector(x: ArrayLike, name: str, n: int) -> FloatArray:
-    try:
-        arr = np.array(x, dtype=np.float64)
-    except (TypeError, ValueError) as exc:
-        raise InvalidInput(f"{name} must be {n} numbers, got {x!r}", field=name) from exc
-    if arr.shape != (n,):
-        raise InvalidInput(f"Expected {name} with shape ({n},), got {arr.shape}", field=name)
-    if not np.all(np.isfinite(arr)):
-        raise InvalidInput(f"{name} must be finite, got {arr.tolist()}", field=name)
-    return arr
-
-
 def _where(interp: PortInterpolation, s: float, T_0_V: FloatArray) -> str:
     V = T_0_V[:3, 3]
     depth = interp.depth0 + s * (interp.depth1 - interp.depth0)
@@ -357,15 +345,15 @@ def port_path_steps(
     A generator: it yields after every solve and every chunk of the checks, and returns the
     :class:`PortPath` (module docstring); :func:`plan_port_path` runs it to its end.
     """
-    q_start = _vector(q0, "q0", 6)
-    inst_start = _vector(instrument0, "instrument0", 4)
+    q_start = finite_vector(q0, 6, "q0")
+    inst_start = finite_vector(instrument0, 4, "instrument0")
     if (instrument_v_max is None) != (instrument_a_max is None):
         raise InvalidInput("give both instrument_v_max and instrument_a_max, or neither", field="instrument_v_max")
     v_max = np.asarray(guard.v_max, dtype=np.float64)
     a_max = np.asarray(guard.a_max, dtype=np.float64)
     if instrument_v_max is not None and instrument_a_max is not None:
-        iv = _vector(instrument_v_max, "instrument_v_max", 4)
-        ia = _vector(instrument_a_max, "instrument_a_max", 4)
+        iv = finite_vector(instrument_v_max, 4, "instrument_v_max")
+        ia = finite_vector(instrument_a_max, 4, "instrument_a_max")
         if not (np.all(iv > 0.0) and np.all(ia > 0.0)):
             raise InvalidInput("instrument_v_max and instrument_a_max must be positive", field="instrument_v_max")
         v_lim, a_lim = np.concatenate([v_max, iv]), np.concatenate([a_max, ia])

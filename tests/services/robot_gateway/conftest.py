@@ -18,10 +18,27 @@ from services.device_sim.host import SimulatedCell
 from services.device_sim.servo import JointServo
 from services.device_sim.settings import DeviceSimSettings
 from services.robot_gateway.core.motion import SynchronizedTrackingFilter, TrackingFilter
+from services.robot_gateway.gateway import Gateway
+from services.robot_gateway.settings import GatewaySettings
 from shared.cell import CellConfig, load_cell
 from tests.system import free_port
 
 REPO = Path(__file__).resolve().parents[3]
+
+
+#: Stream timeout of the streaming tests, s: a loaded machine must not turn a 50-300 Hz stream stale.
+TOLERANT_TIMEOUT = 0.3
+
+
+@pytest.fixture
+async def tolerant_gateway(sim: SimulatedCell, tmp_path: Path) -> AsyncIterator[Gateway]:
+    """The gateway of ``sim`` in the test's loop, with the stream timeout ``TOLERANT_TIMEOUT``."""
+    gw = Gateway(sim.cell, GatewaySettings(data_dir=tmp_path, robot_gateway_stream_timeout=TOLERANT_TIMEOUT))
+    await gw.start()
+    try:
+        yield gw
+    finally:
+        await gw.stop()
 
 
 @pytest.fixture(scope="session", autouse=True)

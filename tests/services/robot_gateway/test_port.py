@@ -9,7 +9,6 @@ the cell file; joint targets from the trocar and robot IK, never from the gatewa
 from __future__ import annotations
 
 import re
-from collections.abc import AsyncIterator
 from pathlib import Path
 
 import httpx
@@ -37,18 +36,11 @@ TOL1 = next(p.tolerance for p in CELL.ports if p.name == "right")
 #: the corner of the setpoint path and its joints settling on the stop each on its own, and the world's 100 Hz
 #: sampling. Half a millimetre, a quarter of the tolerance.
 STOP_MARGIN = 0.0005
-#: Stream timeout of the streaming test, s (see test_cartesian: a loaded machine must not turn it stale).
-TOLERANT_TIMEOUT = 0.3
 
 
 @pytest.fixture
-async def gateway(sim: SimulatedCell, tmp_path: Path) -> AsyncIterator[Gateway]:
-    gw = Gateway(sim.cell, GatewaySettings(data_dir=tmp_path, robot_gateway_stream_timeout=TOLERANT_TIMEOUT))
-    await gw.start()
-    try:
-        yield gw
-    finally:
-        await gw.stop()
+def gateway(tolerant_gateway: Gateway) -> Gateway:
+    return tolerant_gateway
 
 
 async def ticks(rt: ArmRuntime, n: int) -> None:

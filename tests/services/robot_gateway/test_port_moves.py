@@ -7,9 +7,6 @@ distance from its port from the simulated controllers' joints (``port_max_distan
 
 from __future__ import annotations
 
-from collections.abc import AsyncIterator
-from pathlib import Path
-
 import numpy as np
 import pytest
 
@@ -17,7 +14,6 @@ from services.device_sim.host import SimulatedCell
 from services.robot_gateway.arm import ArmRuntime, SetpointRejected
 from services.robot_gateway.core.port_path import PortPath
 from services.robot_gateway.gateway import Gateway
-from services.robot_gateway.settings import GatewaySettings
 from shared.cell import arm_kinematics, load_cell
 from shared.kinematics.chain import straight_instrument_pose
 from shared.kinematics.transforms import FloatArray, matrix_from_axis_angle, transform_from
@@ -28,18 +24,11 @@ from tests.waiting import wait_for
 CELL = load_cell("aramis")
 ARM = "arm1"
 TOL = next(p.tolerance for p in CELL.ports if p.name == "right")
-#: Stream timeout: a loaded machine must not turn the 50 Hz stream stale (see test_cartesian).
-TOLERANT_TIMEOUT = 0.3
 
 
 @pytest.fixture
-async def gateway(sim: SimulatedCell, tmp_path: Path) -> AsyncIterator[Gateway]:
-    gw = Gateway(sim.cell, GatewaySettings(data_dir=tmp_path, robot_gateway_stream_timeout=TOLERANT_TIMEOUT))
-    await gw.start()
-    try:
-        yield gw
-    finally:
-        await gw.stop()
+def gateway(tolerant_gateway: Gateway) -> Gateway:
+    return tolerant_gateway
 
 
 def about_port(degrees: float, *, axis: int = 0, depth: float = 0.07) -> FloatArray:
