@@ -44,9 +44,12 @@ The numbers:
   a percentage of one core's time.
 
 Lines of its own before those: per arm and window, the accepted targets and the
-controller counts; ``steal`` (/proc/stat) and ``others`` (CPU time of the
-machine's processes that the bench did not start), which take CPUs from the
-gateway as the bench's own processes do.
+controller counts; per window, ``cpu``: the CPU time of the gateway's API
+process, of its control process and of the simulated cell over the window, each
+in per cent of one core (``/proc/<pid>/stat``, user + system of all its
+threads), and the machine's load average at the window's end; ``steal``
+(/proc/stat) and ``others`` (CPU time of the machine's processes that the bench
+did not start), which take CPUs from the gateway as the bench's own processes do.
 """
 
 from __future__ import annotations
@@ -69,7 +72,7 @@ import numpy as np
 import tomli_w
 
 from bench._stalls import cpu_times
-from bench.sim import REPO, _controller_counts, _free_port, _get, _start_sim
+from bench.sim import REPO, _controller_counts, _free_port, _get, _start_sim, cpu_percent, cpu_sample
 from shared import topics
 from shared.bus import EmbeddedNats, _connect_client
 from shared.cell import CellConfig, home_postures
@@ -169,6 +172,7 @@ async def _window(
     homes: dict[str, np.ndarray],
     estops: list[float],
     load_url: str | None,
+    pids: dict[str, int],
 ) -> dict[str, Any]:
     loop = asyncio.get_running_loop()
     until = loop.time() + WARMUP + seconds
@@ -180,7 +184,9 @@ async def _window(
     await client.delete("/api/timing")
     before = await asyncio.to_thread(_controller_counts, sim_url)
     t0 = time.time()
+    cpu0 = {what: cpu_sample(pid) for what, pid in pids.items()}
     sent = await asyncio.gather(*streams)
+    cpu1 = {what: cpu_sample(pid) for what, pid in pids.items()}
     timing = (await client.get("/api/timing")).json()
     after = await asyncio.to_thread(_controller_counts, sim_url)
     arms = (await client.get("/api/arms")).json()["data"]
@@ -193,6 +199,8 @@ async def _window(
             f"  {name} {arm}: sent {n} accepted {t['setpoints']} controller cycles {d.cycles} missed {d.missed} "
             f"{d.simulator_lateness()} ticks {t['ticks']} state {next(a['state'] for a in arms if a['arm'] == arm)}"
         )
+    shares = " ".join(f"{what} {cpu_percent(cpu0[what], cpu1[what]):.1f} %" for what in pids)
+    print(f"  {name} cpu: {shares} of one core; load average {' '.join(f'{x:.2f}' for x in os.getloadavg())}")
     faulted = {a["arm"]: a["fault"] for a in arms if a["state"] == "FAULT"}
     if faulted:
         print(f"  {name} faulted: {faulted}")
@@ -279,13 +287,15 @@ async def _run(seconds: float) -> None:
                 names = [a.name for a in cell.arms]
                 homes = {name: home_postures(cell)[name][0] for name in names}
                 await _ready(client, homes, time.monotonic() + 60.0)
+                api_pid, control_pid = _tree(gateway.pid)[:2]  # the API process starts the control process
+                pids = {"api": api_pid, "control": control_pid, "sim": sim.pid}
                 cpu0 = cpu_times()
                 sim_time = 0.0
                 windows = []
                 for name, load_url in (("stream", None), ("load", url)):
                     await _ready(client, homes, time.monotonic() + 60.0)
                     sim_before, wall_before = _proc_cpu(sim.pid), time.perf_counter()
-                    windows.append(await _window(name, seconds, nc, client, sim_url, homes, estops, load_url))
+                    windows.append(await _window(name, seconds, nc, client, sim_url, homes, estops, load_url, pids))
                     sim_time += time.perf_counter() - wall_before
                     sim_cpu_s = _proc_cpu(sim.pid) - sim_before
                     windows[-1]["sim_cpu_s"] = sim_cpu_s
