@@ -29,6 +29,16 @@ ignored on decode.
 
 Encoding writes into a buffer allocated once (``encode_into``), so a control
 loop sends one datagram per cycle without building new objects.
+
+The streaming side's two hot paths have a narrower form each, with the bytes
+and the checks of the general one (the tests hold them to it):
+
+* :func:`update_command_into` rewrites only ``dat`` and ``TCount`` of a command
+  :func:`encode_into` wrote before: every other field of a stream of MOVE/JOINT
+  commands stays what it was (~1 us against ~6 us for the whole datagram);
+* :func:`decode_joint_reply` reads only ``TCount``, ``CCount`` and the joints of a
+  reply, after the checks of :func:`decode` (~1.5 us against ~8 us for a whole
+  :class:`MxtPacket` with its four unions).
 """
 
 from __future__ import annotations
@@ -80,6 +90,9 @@ _EMPTY = struct.Struct("<40x")
 
 _DAT = 8
 _MID_AT = 48
+_TCOUNT_AT = _MID_AT + 10  # after SendIOType, RecvIOType, BitTop, BitMask, IoData
+_TCOUNT = struct.Struct("<H")
+_JOINTS = struct.Struct("<8f")  # the used 32 bytes of a JOINT union (the rest stays zero)
 _MON_AT = (64, 108, 152)  # RecvType1..3; the union follows 4 bytes later
 # Every field outside the unions at once, for decode (the layout above: head, dat, mid, three monitors).
 _FIXED = struct.Struct("<4H40x6HI2H40x2H40x2H40x")
@@ -215,6 +228,21 @@ def encode_into(buf: bytearray, packet: MxtPacket, *, reply: bool = False) -> No
         raise InvalidInput(f"MXT field out of range: {exc}") from exc
 
 
+def update_command_into(buf: bytearray, values: Sequence[float] | FloatArray, tcount: int) -> None:
+    """Rewrite ``dat`` (8 f32, a JOINT-type command's) and ``TCount`` of the command in ``buf[:196]``.
+
+    ``buf`` holds what :func:`encode_into` wrote for a command whose ``SendType`` is a joint type; the result
+    is what it would write for the same packet with these ``values`` and ``tcount`` (module docstring).
+    """
+    if len(values) != 8:
+        raise InvalidInput(f"Expected 8 values in dat, got {len(values)}", field="dat")
+    try:
+        _JOINTS.pack_into(buf, _DAT, *values)
+        _TCOUNT.pack_into(buf, _TCOUNT_AT, tcount)
+    except struct.error as exc:
+        raise InvalidInput(f"MXT field out of range: {exc}") from exc
+
+
 def encode(packet: MxtPacket, *, reply: bool = False) -> bytes:
     """The 196 bytes of ``packet``."""
     buf = bytearray(MXT_SIZE)
@@ -283,3 +311,26 @@ def decode(data: bytes | bytearray | memoryview, *, reply: bool = False) -> MxtP
     packet.dat2 = _unpack_union(data, _MON_AT[1] + 4, type2)
     packet.dat3 = _unpack_union(data, _MON_AT[2] + 4, type3)
     return packet
+
+
+def decode_joint_reply(data: bytes | bytearray | memoryview) -> tuple[int, int, tuple[float, ...]] | None:
+    """``(TCount, CCount, dat's 8 values)`` of a reply whose ``RecvType`` is a joint type, None for one of
+    another type; :class:`InvalidInput` for what :func:`decode` refuses, with its words (module docstring)."""
+    if len(data) != MXT_SIZE:
+        decode(data, reply=True)  # raises, naming the length
+    fields = _FIXED.unpack_from(data, 0)
+    if not (
+        fields[0] in COMMANDS
+        and fields[1] in DATA_TYPES
+        and fields[2] in DATA_TYPES
+        and fields[11] in DATA_TYPES
+        and fields[13] in DATA_TYPES
+        and fields[15] in DATA_TYPES
+        and fields[4] in IO_TYPES
+        and fields[5] in IO_TYPES
+    ):
+        packet = decode(data, reply=True)  # raises, naming the field
+        return (packet.tcount, packet.ccount, tuple(packet.dat.values)) if packet.recv_type in JOINT_TYPES else None
+    if fields[2] not in JOINT_TYPES:
+        return None
+    return fields[9], fields[10], _JOINTS.unpack_from(data, _DAT)

@@ -10,11 +10,14 @@ two channels (TCP data link, :mod:`shared.wire.datalink`; UDP real time,
   (``DSTATE``: where the arm stands now, which after a fault or a stop is
   not where the last MXT reply saw it), then ``RUN<program>;1`` starts the
   MXT program; the UDP socket is opened.
-* ``write``: one MOVE/JOINT datagram, encoded into a buffer allocated once.
-  ``TCount`` numbers the datagrams (the controller echoes it), so
-  ``reply_lag`` tells how many datagrams the newest reply is behind.
+* ``write``: one MOVE/JOINT datagram, encoded into a buffer allocated once;
+  from the second on only its joints and ``TCount`` are written again
+  (:func:`shared.wire.mxt.update_command_into`: the same bytes). ``TCount``
+  numbers the datagrams (the controller echoes it), so ``reply_lag`` tells how
+  many datagrams the newest reply is behind.
 * ``read``: the newest reply, its ``dat`` asked for as FB_JOINT (the encoder
-  feedback); ``counter`` is the controller's ``CCount``.
+  feedback; :func:`shared.wire.mxt.decode_joint_reply`, the checks of a whole
+  decode); ``counter`` is the controller's ``CCount``.
 * ``deactivate``: ``END`` datagram (its reply awaited briefly, so that it
   reaches the controller before the program is stopped), ``STOP``, ``SRVOFF``.
 * ``shutdown``: ``CNTLOFF`` and close.
@@ -123,6 +126,7 @@ class MelfaAdapter:
             dat=mxt.MxtData(values=self._cmd),
         )
         self._reading = JointReading(position=np.zeros(6))
+        self._primed = False  # _buf holds a MOVE of _packet: only the joints and TCount change
         self._new = False
         self._tcount = 0  # of the newest datagram sent
         self._echo = 0  # TCount of the newest reply
@@ -401,7 +405,11 @@ class MelfaAdapter:
     def _send(self) -> None:
         self._tcount = (self._tcount + 1) & 0xFFFF
         self._packet.tcount = self._tcount
-        mxt.encode_into(self._buf, self._packet)
+        if self._primed and self._packet.command == mxt.MXT_CMD_MOVE:
+            mxt.update_command_into(self._buf, self._cmd, self._tcount)
+        else:
+            mxt.encode_into(self._buf, self._packet)
+            self._primed = self._packet.command == mxt.MXT_CMD_MOVE
         assert self._udp is not None
         self._sent_at[self._tcount] = time.perf_counter()
         self._udp.sendto(self._buf)
@@ -421,28 +429,29 @@ class MelfaAdapter:
 
     def _on_reply(self, data: bytes) -> None:
         try:
-            packet = mxt.decode(data, reply=True)
+            reply = mxt.decode_joint_reply(data)
         except InvalidInput:
             self.bad_replies += 1
             return
-        if packet.recv_type not in mxt.JOINT_TYPES:
+        if reply is None:  # a reply without joints in dat
             self.bad_replies += 1
             return
-        joints = packet.dat.values[:6]
+        tcount, ccount, values = reply
+        joints = values[:6]
         if not all(map(math.isfinite, joints)):
             # binary floats can carry NaN or infinity, which no check downstream expects in feedback: a
             # corrupt reply counts as none, and a controller that sends only those goes silent and faults
             self.bad_replies += 1
             return
         self.replies += 1
-        self._latency[self._latency_n % LATENCY_WINDOW] = time.perf_counter() - self._sent_at[packet.tcount & 0xFFFF]
+        self._latency[self._latency_n % LATENCY_WINDOW] = time.perf_counter() - self._sent_at[tcount & 0xFFFF]
         self._latency_n += 1
-        if self._end_seen is not None and packet.tcount == self._end_tcount:
+        if self._end_seen is not None and tcount == self._end_tcount:
             self._end_seen.set()
         self._reading.position[:] = joints
         self._reading.stamp = time.monotonic()
-        self._reading.counter = packet.ccount
-        self._echo = packet.tcount
+        self._reading.counter = ccount
+        self._echo = tcount
         self._new = True
 
     def reply_latencies(self) -> FloatArray:

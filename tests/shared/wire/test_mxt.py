@@ -174,3 +174,69 @@ def test_nan_travels_and_is_left_to_the_receiver() -> None:
         command=mxt.MXT_CMD_MOVE, send_type=mxt.MXT_TYP_JOINT, dat=mxt.MxtData(values=[math.nan] + [0.0] * 7)
     )
     assert math.isnan(mxt.decode(mxt.encode(packet)).dat.values[0])
+
+
+def test_update_command_into_writes_what_encode_into_writes() -> None:
+    rng = np.random.default_rng(7)
+    template = mxt.MxtPacket(
+        command=mxt.MXT_CMD_MOVE,
+        send_type=mxt.MXT_TYP_JOINT,
+        recv_type=mxt.MXT_TYP_FB_JOINT,
+        dat=mxt.MxtData(values=np.zeros(8)),
+    )
+    fast = bytearray(mxt.MXT_SIZE)
+    mxt.encode_into(fast, template)
+    for tcount in (1, 2, 0x7FFF, 0xFFFF, 0):
+        values = np.concatenate([rng.uniform(-3.0, 3.0, 6), np.zeros(2)])
+        mxt.update_command_into(fast, values, tcount)
+        template.dat = mxt.MxtData(values=values)
+        template.tcount = tcount
+        assert bytes(fast) == mxt.encode(template)
+
+
+def test_update_command_into_checks_as_encode_into_does() -> None:
+    buf = bytearray(MOVE_JOINT)
+    with pytest.raises(InvalidInput, match="8 values"):
+        mxt.update_command_into(buf, [0.0] * 6, 1)
+    with pytest.raises(InvalidInput, match="out of range"):
+        mxt.update_command_into(buf, [0.0] * 8, 0x10000)
+
+
+def test_decode_joint_reply_reads_what_decode_reads() -> None:
+    rng = np.random.default_rng(8)
+    for recv_type in sorted(mxt.JOINT_TYPES):
+        values = rng.uniform(-3.0, 3.0, 8)
+        packet = mxt.MxtPacket(
+            command=mxt.MXT_CMD_MOVE,
+            send_type=mxt.MXT_TYP_JOINT,
+            recv_type=recv_type,
+            dat=mxt.MxtData(values=values),
+            tcount=0xBEEF,
+            ccount=0x12345678,
+            recv_type1=mxt.MXT_TYP_FB_PULSE,
+            dat1=mxt.MxtData(values=[1, -2, 3, -4, 5, -6, 7, -8]),
+        )
+        data = mxt.encode(packet, reply=True)
+        full = mxt.decode(data, reply=True)
+        assert mxt.decode_joint_reply(data) == (full.tcount, full.ccount, tuple(full.dat.values))
+    assert mxt.decode_joint_reply(POSE_REPLY) is None  # a valid reply with a pose in dat
+
+
+@pytest.mark.parametrize(
+    ("data", "field"),
+    [
+        (MOVE_JOINT[:100], "length"),
+        (MOVE_JOINT + b"\x00", "length"),
+        (b"\x07\x00" + MOVE_JOINT[2:], "Command"),
+        (MOVE_JOINT[:4] + b"\x0c\x00" + MOVE_JOINT[6:], "RecvType"),
+        (MOVE_JOINT[:64] + b"\x63\x00" + MOVE_JOINT[66:], "RecvType1"),
+        (MOVE_JOINT[:50] + b"\x05\x00" + MOVE_JOINT[52:], "RecvIOType"),
+    ],
+)
+def test_decode_joint_reply_refuses_what_decode_refuses(data: bytes, field: str) -> None:
+    with pytest.raises(InvalidInput) as fast:
+        mxt.decode_joint_reply(data)
+    with pytest.raises(InvalidInput) as full:
+        mxt.decode(data, reply=True)
+    assert fast.value.field == full.value.field == field
+    assert fast.value.message == full.value.message
