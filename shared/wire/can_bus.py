@@ -138,11 +138,43 @@ def pack_datagram(frame: Frame, timestamp: float) -> bytes:
     return b"".join((_HEAD, _STAMP.pack(timestamp), middle, frame.data, _TAIL))
 
 
+_BODY = len(_HEAD) + _STAMP.size  # where the middle piece of a datagram starts
+#: The middle piece of every (id, error flag, length) decoded so far, and what it stands for.
+_FRAMES: dict[bytes, tuple[int, bool, int]] = {}
+#: Data lengths in the order they are tried: the cell's most frequent frames first (amplifier values, drive
+#: feedback and commands, switch box, drive status).
+_LENGTHS = (6, 8, 2, 4, 0, 1, 3, 5, 7)
+
+
 def unpack_datagram(data: bytes) -> Frame | None:
     """The frame in a python-can ``udp_multicast`` datagram; None for a CAN FD frame (python-can drops those too
     on a classic bus). :class:`BadDatagram` for anything else than a classic frame with an id and at most 8 bytes,
     the checks python-can's ``Message(check=True)`` makes on what a :class:`Frame` carries.
+
+    A datagram that is byte for byte what :func:`pack_datagram` makes of a frame whose id, error flag and
+    length were decoded before (python-can's own senders write the same bytes) is that frame without a
+    msgpack decode: its head, the middle piece of that (id, error flag, length), the data and the tail, the
+    timestamp aside (~1.5 us against ~3 us; the gateway reads ~5000 datagrams a second). Whatever else
+    arrives is decoded; nothing is guessed from a part of the bytes.
     """
+    if data.startswith(_HEAD) and data.endswith(_TAIL):
+        end = len(data) - len(_TAIL)
+        for n in _LENGTHS:
+            at = end - n  # where n data bytes would start, after the bin header (0xC4, n) that ends the middle
+            if at - 2 >= _BODY and data[at - 1] == n and data[at - 2] == 0xC4:
+                known = _FRAMES.get(data[_BODY:at])
+                if known is not None and known[2] == n:
+                    return Frame(known[0], data[at:end], known[1])
+    frame = _decode_datagram(data)
+    if frame is not None and frame.can_id <= 0x7FF and len(_FRAMES) < 8192:
+        n = len(frame.data)
+        middle = _MIDDLES.get((frame.can_id, frame.error, n)) or _middle(frame.can_id, frame.error, n)
+        _FRAMES[middle] = (frame.can_id, frame.error, n)
+    return frame
+
+
+def _decode_datagram(data: bytes) -> Frame | None:
+    """:func:`unpack_datagram` by msgpack, for any datagram."""
     try:
         m: Any = msgpack.unpackb(data, raw=False)
     except Exception as exc:  # msgpack raises several unrelated types for bad input
@@ -198,7 +230,9 @@ class _SharedBus:
         self.loop = loop
         self.local_delivery = interface not in _LOOPS_BACK
         self.nodes: list[CanNode] = []
-        self.routes: dict[int, list[CanNode]] = {}
+        # tuples, replaced on every change: a handler may open or close a node of this bus while the
+        # reader delivers a frame, and the frame goes to the nodes subscribed when it arrived
+        self.routes: dict[int, tuple[CanNode, ...]] = {}
         self.received = 0
         self.unhandled = 0
         self._fd = -1
@@ -254,26 +288,27 @@ class _SharedBus:
         for can_id in list(self.routes):
             subscribers = self.routes[can_id]
             if node in subscribers:
-                subscribers.remove(node)
-                if not subscribers:
+                rest = tuple(n for n in subscribers if n is not node)
+                if rest:
+                    self.routes[can_id] = rest
+                else:
                     del self.routes[can_id]
 
     def route(self, node: CanNode, can_id: int) -> None:
-        subscribers = self.routes.setdefault(can_id, [])
+        subscribers = self.routes.get(can_id, ())
         if node not in subscribers:
-            subscribers.append(node)
+            self.routes[can_id] = (*subscribers, node)
 
     def deliver(self, frame: Frame, stamp: float) -> None:
         self.received += 1
-        # copies: a handler may open or close a node of this bus
         if frame.error:
-            nodes = list(self.nodes)
+            nodes: tuple[CanNode, ...] | list[CanNode] = list(self.nodes)  # a copy (see routes)
         else:
             subscribers = self.routes.get(frame.can_id)
             if subscribers is None:
                 self.unhandled += 1
                 return
-            nodes = list(subscribers)
+            nodes = subscribers
         for node in nodes:
             node._dispatch(frame, stamp)
 
@@ -469,18 +504,24 @@ class CanNode:
     def _dispatch(self, frame: Frame, stamp: float) -> None:
         self.received += 1
         if frame.error:
-            handlers = list(self._error_handlers)
-        else:
-            handler = self._handlers.get(frame.can_id)
-            if handler is None:
-                return
-            handlers = [handler]
-        for h in handlers:
-            try:
-                h(frame, stamp)
-            except Exception:
-                self.handler_errors += 1
-                log.exception("%s: handler of id 0x%03X failed", self.name, frame.can_id)
+            for h in list(self._error_handlers):
+                self._call(h, frame, stamp)
+            return
+        handler = self._handlers.get(frame.can_id)
+        if handler is None:
+            return
+        try:
+            handler(frame, stamp)
+        except Exception:
+            self.handler_errors += 1
+            log.exception("%s: handler of id 0x%03X failed", self.name, frame.can_id)
+
+    def _call(self, handler: Handler, frame: Frame, stamp: float) -> None:
+        try:
+            handler(frame, stamp)
+        except Exception:
+            self.handler_errors += 1
+            log.exception("%s: handler of id 0x%03X failed", self.name, frame.can_id)
 
 
 __all__ = ["MAX_DATAGRAM", "RECEIVE_BUFFER", "BadDatagram", "CanNode", "Handler", "pack_datagram", "unpack_datagram"]

@@ -177,6 +177,13 @@ def _check_node(node: int) -> None:
 
 
 def _check(frame: Frame, function: int, node: int, length: int | None, what: str) -> None:
+    if (
+        frame.can_id == function + node
+        and not frame.error
+        and (length is None or len(frame.data) == length)
+        and 1 <= node <= 127
+    ):
+        return  # a good frame (the gateway decodes ~5000 a second) passes without the messages below
     expected = cob_id(function, node)
     if frame.error:
         raise InvalidInput(f"{what}: got an error frame", field="frame")

@@ -89,6 +89,8 @@ class CanAdapter:
         def on_frame(frame: Frame, stamp: float) -> None:
             self.disconnected = False
             handler(frame, stamp)
+            if not self._waiters:
+                return
             for entry in list(self._waiters):
                 can_id, predicate, fut = entry
                 if can_id == frame.can_id and not fut.done() and predicate(frame):

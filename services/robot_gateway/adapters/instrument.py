@@ -71,7 +71,7 @@ class CanInstrumentAdapter(CanAdapter):
         self.keepalive = KEEPALIVE
         self._sent: Frame | None = None  # the last command frame on the bus, and when (the tick's time)
         self._sent_at = 0.0
-        self._sent_wheels = np.full(4, np.nan)
+        self._sent_wheels: list[float] = []  # the wheels of the command on the bus, as Python floats
         self.frames_sent = 0
         self.rejected = 0
 
@@ -177,10 +177,11 @@ class CanInstrumentAdapter(CanAdapter):
         w = np.asarray(wheels, dtype=np.float64)
         if w.shape != (4,):
             return Status.INVALID
-        if self._sent is not None and t - self._sent_at < self.keepalive and np.array_equal(w, self._sent_wheels):
+        values = w.tolist()
+        if self._sent is not None and t - self._sent_at < self.keepalive and values == self._sent_wheels:
             return Status.OK  # the command on the bus already (checked when it was encoded)
         try:
-            frame = encode_drive_command(self.node_id, w.tolist())
+            frame = encode_drive_command(self.node_id, values)
         except InvalidInput:
             return Status.INVALID
         if frame == self._sent and t - self._sent_at < self.keepalive:
@@ -188,7 +189,7 @@ class CanInstrumentAdapter(CanAdapter):
         if not self._send(frame):
             return Status.DISCONNECTED
         self._sent, self._sent_at = frame, t
-        self._sent_wheels = w.copy()
+        self._sent_wheels = values
         self.frames_sent += 1
         return Status.OK
 

@@ -609,3 +609,30 @@ async def test_the_simulated_cells_frames_stay_on_this_machine() -> None:
     finally:
         await sender.close()
         await listener.close()
+
+
+def test_a_datagram_read_again_is_the_frame_a_decode_gives() -> None:
+    # the second datagram of an (id, error flag, length) is recognised by its bytes: the same frames as the
+    # msgpack decode of every datagram, python-can's and this project's, including look-alike data bytes
+    from can.interfaces.udp_multicast.utils import pack_message
+
+    from shared.wire.can_bus import _decode_datagram
+
+    rng = np.random.default_rng(9)
+    ids = [0, 1, 0x7F, 0x80, 0xC4, 0xFF, 0x100, 0x181, 0x7FF, *rng.integers(0, 0x800, 20).tolist()]
+    for _ in range(3):
+        for can_id in ids:
+            for n in range(9):
+                for error in (False, True):
+                    data = rng.integers(0, 256, n, dtype=np.uint8).tobytes()
+                    if n >= 2 and rng.random() < 0.3:
+                        data = data[:-2] + bytes([0xC4, n - 2])  # data that ends like a bin header
+                    stamp = float(rng.uniform(0.0, 2e9))
+                    sent = can.Message(
+                        timestamp=stamp, arbitration_id=can_id, data=data, is_extended_id=False, is_error_frame=error
+                    )
+                    for datagram in (pack_datagram(Frame(can_id, data, error), stamp), pack_message(sent)):
+                        assert unpack_datagram(datagram) == _decode_datagram(datagram) == Frame(can_id, data, error)
+    # an extended id goes through the decoder (a Frame carries no extended flag)
+    extended = can.Message(arbitration_id=0x181, data=b"\x01", is_extended_id=True)
+    assert unpack_datagram(pack_message(extended)) == Frame(0x181, b"\x01")
