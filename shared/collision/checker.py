@@ -31,6 +31,7 @@ AABBs, then the pair's box AABBs) and the separating-axis test
 
 from __future__ import annotations
 
+import math
 from typing import Any
 
 import numpy as np
@@ -43,6 +44,7 @@ from shared.jit import AVAILABLE, njit
 
 FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.intp]
+BoolArray = NDArray[np.bool_]
 
 
 def _frames_into(
@@ -110,8 +112,8 @@ def _frames_into(
 
 def _cell_hits_py(
     q: FloatArray,
-    roll: FloatArray,
-    wrist: FloatArray,
+    inst: FloatArray,
+    instrumented: BoolArray,
     a: FloatArray,
     d: FloatArray,
     ca: FloatArray,
@@ -140,10 +142,19 @@ def _cell_hits_py(
     T: FloatArray,
     out: IntArray,
 ) -> int:
-    """Indices of the colliding pairs among ``pair_i``, ``pair_j`` into ``out``; returns how many."""
+    """Indices of the colliding pairs among ``pair_i``, ``pair_j`` into ``out``; returns how many, or -1 if
+    ``q`` (A, 6) or ``inst`` (A, 2: roll and wrist, of an arm without an instrument ignored) holds a value
+    that is not finite."""
     A = q.shape[0]
     for k in range(A):
-        _frames(k, q, roll[k], wrist[k], a, d, ca, sa, sign, offset, R0, p0, shaft, wlen, frames)
+        for i in range(q.shape[1]):
+            if not math.isfinite(q[k, i]):
+                return -1
+        if not (math.isfinite(inst[k, 0]) and math.isfinite(inst[k, 1])):
+            return -1
+    for k in range(A):
+        roll, wrist = (inst[k, 0], inst[k, 1]) if instrumented[k] else (0.0, 0.0)
+        _frames(k, q, roll, wrist, a, d, ca, sa, sign, offset, R0, p0, shaft, wlen, frames)
     for r in range(3):
         for k in range(A):
             alo[k, r] = np.inf
@@ -191,6 +202,8 @@ def _cell_hits_py(
     return count
 
 
+_NOT_FINITE = "q or instrument contains NaN or infinite values"
+
 _frames: Any = njit(_frames_into)
 _cell_hits: Any = njit(_cell_hits_py)
 
@@ -206,6 +219,7 @@ class CellChecker:
         chain, parts, pairs = model._chain, model._parts, model._pairs
         self.arm_names = tuple(a.name for a in model.arms)
         self._instrumented = tuple(a.instrument is not None for a in model.arms)
+        self._has_instrument = np.array(self._instrumented, dtype=np.bool_)
         self._chain = tuple(
             np.ascontiguousarray(x, dtype=np.float64)
             for x in (
@@ -247,12 +261,9 @@ class CellChecker:
             np.zeros((2, 3)),
         )
         self._out = np.zeros(max(len(every[0]), 1), dtype=np.intp)
-        self._q = np.zeros((A, 6))
-        self._roll = np.zeros(A)
-        self._wrist = np.zeros(A)
         self.compiled = AVAILABLE
         # compile now (or load numba's cache), not in the first control tick
-        self.check(self._q, np.zeros((A, 2)), None)
+        self.check(np.zeros((A, 6)), np.zeros((A, 2)), None)
 
     def check(self, q: ArrayLike, instrument: ArrayLike, arm: int | None = None) -> tuple[tuple[str, str], ...]:
         """Colliding part pairs of the cell at one posture per arm, sorted like the reference's report.
@@ -261,29 +272,25 @@ class CellChecker:
         instrument : (A, 2) roll and wrist of every arm's instrument, rad (ignored for an arm without one)
         arm        : index of the arm whose pairs are tested, or None for every pair
         """
-        qa = np.asarray(q, dtype=np.float64)
-        ia = np.asarray(instrument, dtype=np.float64)
+        # C order, as the kernel was compiled for (a view in another layout would compile it again, in a tick)
+        qa = np.ascontiguousarray(q, dtype=np.float64)
+        ia = np.ascontiguousarray(instrument, dtype=np.float64)
         A = len(self.arm_names)
         if qa.shape != (A, 6):
             raise InvalidInput(f"Expected q with shape ({A}, 6), got {qa.shape}", field="q")
         if ia.shape != (A, 2):
             raise InvalidInput(f"Expected instrument with shape ({A}, 2), got {ia.shape}", field="instrument")
-        if not (np.isfinite(qa).all() and np.isfinite(ia).all()):
-            raise InvalidInput("q or instrument contains NaN or infinite values", field="q")
         pi, pj = self._every if arm is None else self._pairs[arm]
         if not self.compiled:
+            if not (np.isfinite(qa).all() and np.isfinite(ia).all()):
+                raise InvalidInput(_NOT_FINITE, field="q")
             return self._reference(qa, ia, arm)
-        self._q[...] = qa
-        self._roll[...] = ia[:, 0]
-        self._wrist[...] = ia[:, 1]
-        for k, has in enumerate(self._instrumented):
-            if not has:
-                self._roll[k] = self._wrist[k] = 0.0
+        # the finite check is the kernel's too: on the tick path the wrapper's NumPy calls cost more than it
         n = int(
             _cell_hits(
-                self._q,
-                self._roll,
-                self._wrist,
+                qa,
+                ia,
+                self._has_instrument,
                 *self._chain,
                 *self._parts,
                 BROAD_PAD,
@@ -293,6 +300,10 @@ class CellChecker:
                 self._out,
             )
         )
+        if n < 0:
+            raise InvalidInput(_NOT_FINITE, field="q")
+        if n == 0:
+            return ()
         names = self.names
         return tuple(sorted((names[pi[m]], names[pj[m]]) for m in self._out[:n]))
 
