@@ -31,6 +31,14 @@ Choices the thesis leaves open:
   prismatic.
 * When several joints violate a check, the first one (lowest index) is
   reported: the reason stays short and the answer is deterministic.
+* **A passing setpoint is judged on Python floats.** The gateway judges every
+  arm's setpoint and stream target every 3 ms, and NumPy's calls on six numbers
+  (~15 of them) cost more than the arithmetic: a setpoint that is plainly ``n``
+  float64 numbers goes through the same operations in the same order on Python
+  floats first (~4 us against ~14 us), and only one that fails a check there,
+  or that is anything else, goes through the NumPy path, which names the
+  failure. Both give the same answer (tested on seeded random setpoints about
+  every limit).
 """
 
 from __future__ import annotations
@@ -109,6 +117,11 @@ def _first_failing(ok: npt.NDArray[np.bool_]) -> int | None:
     return int(np.argmin(ok))
 
 
+def _plain(x: object, n: int) -> bool:
+    """``x`` is an (n,) float64 array: what the fast path of the checks takes as it is."""
+    return type(x) is np.ndarray and x.dtype == np.float64 and x.shape == (n,)
+
+
 class SetpointGuard:
     """Checks one new setpoint against the previous two (per-cycle velocity and acceleration).
 
@@ -119,7 +132,17 @@ class SetpointGuard:
     tolerance : float              relative slack on the velocity and acceleration limits, >= 0
     """
 
-    __slots__ = ("_a_lim", "_v_lim", "a_max", "dt", "limits", "n", "tolerance", "v_max")
+    __slots__ = (
+        "_a_lim",
+        "_fast",
+        "_v_lim",
+        "a_max",
+        "dt",
+        "limits",
+        "n",
+        "tolerance",
+        "v_max",
+    )
 
     def __init__(
         self, limits: ArrayLike, v_max: ArrayLike, a_max: ArrayLike, dt: float, *, tolerance: float = 1e-6
@@ -162,6 +185,17 @@ class SetpointGuard:
         self.a_max: FloatArray = a
         self._v_lim: FloatArray = v * (1.0 + self.tolerance)
         self._a_lim: FloatArray = a * (1.0 + self.tolerance)
+        # per joint, as Python floats: lower, upper limit, velocity and acceleration bound, v_max
+        self._fast: tuple[tuple[float, float, float, float, float], ...] = tuple(
+            zip(
+                lim[:, 0].tolist(),
+                lim[:, 1].tolist(),
+                self._v_lim.tolist(),
+                self._a_lim.tolist(),
+                v.tolist(),
+                strict=True,
+            )
+        )
 
     def check_static(self, q: ArrayLike) -> Rejection | None:
         """Shape, finite and joint limits of ``q`` (a target of ``move_jp``); ``None`` if it passes."""
@@ -178,6 +212,15 @@ class SetpointGuard:
 
         q_ref : array, shape (n,)   the current setpoint, rad
         """
+        qs = self._floats(q)
+        if qs is not None and _plain(q_ref, self.n) and self._within_limits(qs):
+            h, slack = float(horizon), 1.0 + self.tolerance
+            if all(abs(x - r) <= (j[4] * h) * slack for x, r, j in zip(qs, q_ref.tolist(), self._fast, strict=True)):
+                return None
+        return self._check_stream_arrays(q, q_ref, horizon)
+
+    def _check_stream_arrays(self, q: ArrayLike, q_ref: FloatArray, horizon: float) -> Rejection | None:
+        """:meth:`check_stream` on NumPy arrays: every input, and the rejection's words."""
         arr, rejection = self._as_positions(q)
         if rejection is not None:
             return rejection
@@ -212,6 +255,19 @@ class SetpointGuard:
         In this order: shape, finite, joint limits, velocity, acceleration; the
         first failure is returned, ``None`` if all pass.
         """
+        qs = self._floats(q)
+        if qs is not None and _plain(q_prev, self.n) and _plain(v_prev, self.n) and self._within_limits(qs):
+            dt = self.dt
+            for x, xp, vp, j in zip(qs, q_prev.tolist(), v_prev.tolist(), self._fast, strict=True):
+                v = (x - xp) / dt
+                if not (abs(v) <= j[2] and abs((v - vp) / dt) <= j[3]):
+                    break
+            else:
+                return None
+        return self._check_arrays(q, q_prev, v_prev)
+
+    def _check_arrays(self, q: ArrayLike, q_prev: FloatArray, v_prev: FloatArray) -> Rejection | None:
+        """:meth:`check` on NumPy arrays: every input, and the rejection's words."""
         arr, rejection = self._as_positions(q)
         if rejection is not None:
             return rejection
@@ -245,6 +301,19 @@ class SetpointGuard:
                 joint=j,
             )
         return None
+
+    def _floats(self, q: object) -> list[float] | None:
+        """``q`` as ``n`` Python floats where it is plainly that (an (n,) float64 array, a list of floats);
+        None for anything else, which the NumPy path judges."""
+        if type(q) is np.ndarray:
+            return q.tolist() if _plain(q, self.n) else None
+        if type(q) is list and len(q) == self.n and all(type(x) is float for x in q):
+            return q
+        return None
+
+    def _within_limits(self, qs: list[float]) -> bool:
+        """Every value finite and within its joint's limits (the limits are finite: NaN and inf fail)."""
+        return all(j[0] <= x <= j[1] for x, j in zip(qs, self._fast, strict=True))
 
     def _as_positions(self, q: object) -> tuple[FloatArray | None, Rejection | None]:
         try:

@@ -237,3 +237,43 @@ def test_bad_configuration_raises(kwargs: dict[str, object], field: str) -> None
 def test_configuration_arrays_are_read_only(guard: SetpointGuard) -> None:
     with pytest.raises(ValueError):
         guard.v_max[0] = 100.0
+
+
+def _near_the_bounds(rng: np.random.Generator, guard: SetpointGuard, n: int) -> list[tuple[np.ndarray, ...]]:
+    """Setpoints, previous setpoints and velocities that pass or fail each check by a little."""
+    lo, hi = guard.limits[:, 0], guard.limits[:, 1]
+    cases: list[tuple[np.ndarray, ...]] = []
+    for _ in range(n):
+        q_prev = rng.uniform(lo, hi)
+        v_prev = rng.uniform(-1.0, 1.0, guard.n) * guard.v_max
+        # a velocity about its limit, an acceleration about its limit, a position about a joint limit
+        v = v_prev + rng.uniform(-1.02, 1.02, guard.n) * guard.a_max * guard.dt
+        v = np.clip(v, -1.02 * guard.v_max, 1.02 * guard.v_max)
+        q = q_prev + v * guard.dt
+        if rng.random() < 0.3:
+            j = rng.integers(guard.n)
+            q[j] = (hi if rng.random() < 0.5 else lo)[j] + rng.normal(0.0, 1e-6)
+        if rng.random() < 0.05:
+            q[rng.integers(guard.n)] = rng.choice([np.nan, np.inf, -np.inf])
+        if rng.random() < 0.05:
+            v_prev[rng.integers(guard.n)] = np.nan
+        cases.append((q, q_prev, v_prev))
+    return cases
+
+
+def test_the_float_path_answers_as_the_array_path(guard: SetpointGuard) -> None:
+    rng = np.random.default_rng(11)
+    answers = set()
+    for q, q_prev, v_prev in _near_the_bounds(rng, guard, 4000):
+        expected = guard._check_arrays(q, q_prev, v_prev)
+        assert guard.check(q, q_prev, v_prev) == expected
+        assert guard.check(q.tolist(), q_prev, v_prev) == expected
+        answers.add(None if expected is None else expected.code)
+        horizon = float(rng.uniform(0.01, 0.2))
+        target = q_prev + rng.uniform(-1.05, 1.05, guard.n) * guard.v_max * horizon
+        expected = guard._check_stream_arrays(target, q_prev, horizon)
+        assert guard.check_stream(target, q_prev, horizon) == expected
+        assert guard.check_stream(target.tolist(), q_prev, horizon) == expected
+        answers.add(None if expected is None else "stream " + expected.code)
+    # every kind of answer came up, so both paths were compared on each
+    assert answers >= {None, "velocity", "acceleration", "joint_limit", "not_finite", "stream velocity"}
