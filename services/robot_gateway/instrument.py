@@ -227,8 +227,12 @@ class InstrumentChannel:
 
     def step(self, now: float) -> Status:
         """Move the wheel setpoint towards the target's wheels (rate limited) and write it."""
-        goal = wheels_from_instrument_joints(self.target)
-        self.wheels_set = self.wheels_set + np.clip(goal - self.wheels_set, -self.wheel_step, self.wheel_step)
+        # on Python floats: np.clip's numbers for four values, at a fraction of its cost (every tick)
+        step = self.wheel_step
+        goal = wheels_from_instrument_joints(self.target).tolist()
+        self.wheels_set = np.array(
+            [w + min(max(g - w, -step), step) for g, w in zip(goal, self.wheels_set.tolist(), strict=True)]
+        )
         self.joints_set = instrument_joints_from_wheels(self.wheels_set)
         if self.drive is None:
             return Status.OK
@@ -269,13 +273,28 @@ class InstrumentChannel:
         # to them), without their validation: the counts come from the 16-bit decoder, the pose from FK
         f_G = self._gain * reading.counts
         self._remember(f_G, reading.stamps)
-        f = f_G - self.tare
         a = self._mount + float(self.measured[0])
-        c, s = np.cos(a), np.sin(a)
-        R = T_0_F[:3, :3]
-        gx, gy = c * R[:, 0] + s * R[:, 1], c * R[:, 1] - s * R[:, 0]  # R_0F Rz(mount + roll), x and y
-        f_0 = f[:, 0:1] * gx + f[:, 1:2] * gy
-        self.force_peak = math.sqrt(float(np.max(np.einsum("ij,ij->i", f_0, f_0))))
+        c, s = float(np.cos(a)), float(np.sin(a))
+        # The rest on Python floats, NumPy's operations in NumPy's order (f = f_G - tare, then
+        # f_0[i] = f[i, 0] gx + f[i, 1] gy, |f_0[i]|^2 summed x, y, z): a cycle has ~4 readings, and
+        # NumPy's ~15 calls on them cost ~3x the arithmetic.
+        t0, t1 = self.tare.tolist()
+        (r00, r01), (r10, r11), (r20, r21) = T_0_F[:3, :2].tolist()
+        # R_0F Rz(mount + roll), its x and y columns
+        gx0, gx1, gx2 = c * r00 + s * r01, c * r10 + s * r11, c * r20 + s * r21
+        gy0, gy1, gy2 = c * r01 - s * r00, c * r11 - s * r10, c * r21 - s * r20
+        rows = []
+        squares = []
+        for fx, fy in f_G.tolist():
+            fx, fy = fx - t0, fy - t1
+            x, y, z = fx * gx0 + fy * gy0, fx * gx1 + fy * gy1, fx * gx2 + fy * gy2
+            rows.append((x, y, z))
+            squares.append(x * x + y * y + z * z)
+        f_0 = np.array(rows)
+        peak = max(squares)
+        if not math.isfinite(peak):
+            peak = float(np.max(squares))  # NaN wins, as in NumPy's max (Python's max may drop it)
+        self.force_peak = math.sqrt(peak)
         self.force_newest = f_0[-1].copy()
         self.force_stamp = float(reading.stamps[-1])
         self.saturated = bool(reading.saturated)
@@ -319,9 +338,14 @@ class InstrumentChannel:
         k = f_G.shape[0]
         if k >= GAUGE_RING:
             f_G, stamps, k = f_G[-GAUGE_RING:], stamps[-GAUGE_RING:], GAUGE_RING
-        idx = (self._gauge_n + np.arange(k)) % GAUGE_RING
-        self._gauge[idx] = f_G
-        self._gauge_t[idx] = stamps
+        start = self._gauge_n % GAUGE_RING
+        if start + k <= GAUGE_RING:  # the usual case: no wrap, a slice instead of an index array
+            self._gauge[start : start + k] = f_G
+            self._gauge_t[start : start + k] = stamps
+        else:
+            idx = (self._gauge_n + np.arange(k)) % GAUGE_RING
+            self._gauge[idx] = f_G
+            self._gauge_t[idx] = stamps
         self._gauge_n += k
 
     def tare_candidate(self) -> FloatArray:

@@ -89,3 +89,32 @@ async def test_the_force_limit_and_after_an_enable_above_it_a_force_that_may_onl
     # A sensor for recording only: no limit.
     ch.max_force = None
     assert reading(7.0) is None
+
+
+def test_forces_and_their_peak_are_numpys_to_the_bit() -> None:
+    # the channel computes on Python floats: the same numbers as NumPy's array form of the same formula
+    cell = load_cell("aramis")
+    cfg = cell.arm("arm2")
+    kin = arm_kinematics(cell, "arm2")
+    ch = InstrumentChannel(
+        cfg, kin, cell.can, joints0=home_postures(cell)["arm2"][1], period=0.003, silent_cycles=20, tare_max_force=1.0
+    )
+    assert ch.sensor is not None
+    gain, mount = np.asarray(ch.sensor.gain), ch.sensor.gauge_mount_angle
+    rng = np.random.default_rng(3)
+    for k in (1, 2, 4, 7, 40):
+        counts = rng.integers(-32768, 32768, size=(k, 2)).astype(np.int32)
+        ch.force = _Amplifier(counts)  # type: ignore[assignment]
+        ch.tare = rng.normal(0.0, 0.3, 2)
+        ch.measured = np.array([rng.uniform(-4, 4), 0.1, 0.0, 0.2])
+        T_0_F = flange_pose_from_arm_joints(kin, rng.uniform(-1, 1, 6))
+        out = ch.forces(0.0, T_0_F)
+        assert out is not None
+        f = gain * counts - ch.tare
+        a = mount + ch.measured[0]
+        R = T_0_F[:3, :3]
+        gx, gy = np.cos(a) * R[:, 0] + np.sin(a) * R[:, 1], np.cos(a) * R[:, 1] - np.sin(a) * R[:, 0]
+        f_0 = f[:, 0:1] * gx + f[:, 1:2] * gy
+        assert np.array_equal(out[1], f_0)
+        assert ch.force_peak == np.sqrt(np.max(np.einsum("ij,ij->i", f_0, f_0)))
+        assert ch.force_newest is not None and np.array_equal(ch.force_newest, f_0[-1])
