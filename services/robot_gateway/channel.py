@@ -6,6 +6,14 @@ big-endian length, then a pickle of a tuple. Only the two processes of one
 gateway hold its ends, so pickle is no door for anybody else; it carries the
 numpy arrays of the samples and the error objects without a schema of their own.
 
+NumPy arrays of float64 travel as their values (a list of Python floats and the
+shape), not by NumPy's own reduction: that one goes through Python for every
+array and cost ~9 us to pickle a (6,) array and ~6 us to unpickle it, and a batch
+of samples holds ~40 small arrays. Pickling a batch of 18 samples took ~810 000
+instructions that way and ~400 000 this way, unpickling ~490 000 and ~440 000
+(``perf stat``). The arrays come back equal, C-contiguous, writeable, with their
+dtype and shape; every other array goes NumPy's way.
+
 Both sides use asyncio streams, whose ``write`` never blocks: the bytes wait in
 the transport's buffer. A writer that must never wait on its reader (the control
 process sending samples to an API process that is busy with a request) asks
@@ -25,13 +33,42 @@ Messages, each a tuple whose first item names it:
 from __future__ import annotations
 
 import asyncio
+import copyreg
+import io
 import pickle
 import struct
+from types import MappingProxyType
 from typing import Any
+
+import numpy as np
 
 _HEADER = struct.Struct(">I")
 #: The largest frame either side accepts (a status of every arm is ~20 kB; a batch of samples ~100 kB).
 MAX_FRAME = 64 * 1024 * 1024
+
+
+def _float64_array(values: list[float], shape: tuple[int, ...]) -> np.ndarray:
+    """The array :func:`_reduce_array` took apart (the receiving side of a frame)."""
+    return np.array(values, dtype=np.float64).reshape(shape)
+
+
+def _reduce_array(a: np.ndarray) -> str | tuple[Any, ...]:
+    if a.dtype == np.float64 and type(a) is np.ndarray:
+        if a.ndim == 1:
+            return np.array, (a.tolist(),)  # a list of Python floats: float64 again, the same shape
+        return _float64_array, (a.ravel().tolist(), a.shape)
+    return a.__reduce_ex__(pickle.HIGHEST_PROTOCOL)
+
+
+class _Pickler(pickle.Pickler):
+    dispatch_table = MappingProxyType({**copyreg.dispatch_table, np.ndarray: _reduce_array})
+
+
+def dumps(message: tuple[Any, ...]) -> bytes:
+    """The pickle of ``message`` as the channel sends it (module docstring)."""
+    buffer = io.BytesIO()
+    _Pickler(buffer, protocol=pickle.HIGHEST_PROTOCOL).dump(message)
+    return buffer.getvalue()
 
 
 class ChannelClosed(ConnectionError):
@@ -55,7 +92,7 @@ class Channel:
         """Queue ``message``; never blocks (see :meth:`backlog`)."""
         if self.writer.is_closing():
             raise ChannelClosed("the channel is closed")
-        data = pickle.dumps(message, protocol=pickle.HIGHEST_PROTOCOL)
+        data = dumps(message)
         self.writer.write(_HEADER.pack(len(data)) + data)
 
     def backlog(self) -> int:
