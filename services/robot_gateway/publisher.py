@@ -12,12 +12,17 @@ ticks nothing.
   ``unpublishable``, logged the 1st, 2nd, 4th, ... time.
 * nats-py's ``publish`` only appends to the client's pending buffer; a bus that
   is gone loses messages (``dropped``), never the publisher.
+* The parts of a sample may be NumPy arrays or lists of Python floats (what a
+  ``tolist`` of them gives): the messages are the same. Each arm's subjects are
+  built once (:mod:`shared.topics` validates the name every time it builds one,
+  ~3000 times a second here).
 """
 
 from __future__ import annotations
 
 import logging
 from collections.abc import Callable, Iterable
+from functools import lru_cache
 from typing import Any
 
 import nats.errors
@@ -33,24 +38,35 @@ from shared.schemas.state import ArmState, CommandRejection
 
 log = logging.getLogger("aramis.gateway.publisher")
 
+#: The cells have a handful of arms; a bad name raises each time (lru_cache keeps no exception).
+_js_subject = lru_cache(maxsize=64)(topics.arm_measured_js)
+_cp_subject = lru_cache(maxsize=64)(topics.arm_measured_cp)
+_cf_subject = lru_cache(maxsize=64)(topics.arm_measured_cf)
+
+Values = FloatArray | list[float]
+
+
+def _list(x: FloatArray | list[Any]) -> list[Any]:
+    return x if type(x) is list else x.tolist()  # type: ignore[union-attr]
+
 
 def _joints(
-    arm: str, stamp: float, setpoint: FloatArray, measured: FloatArray, instrument: FloatArray | None
+    arm: str, stamp: float, setpoint: Values, measured: Values, instrument: Values | None
 ) -> tuple[str, BaseModel]:
-    sample = ArmJointSample(arm=arm, stamp=stamp, setpoint=setpoint.tolist(), measured=measured.tolist())
+    sample = ArmJointSample(arm=arm, stamp=stamp, setpoint=_list(setpoint), measured=_list(measured))
     if instrument is not None:
-        sample.instrument = instrument[:3].tolist()
+        sample.instrument = _list(instrument[:3])
         sample.jaw = float(instrument[3])
-    return topics.arm_measured_js(arm), sample
+    return _js_subject(arm), sample
 
 
 def _pose(arm: str, stamp: float, T_0_V: FloatArray, T_0_F: FloatArray) -> tuple[str, BaseModel]:
     tip, flange = arm_poses(arm, T_0_V, T_0_F)
-    return topics.arm_measured_cp(arm), ArmPoseSample(arm=arm, stamp=stamp, tip=tip, flange=flange)
+    return _cp_subject(arm), ArmPoseSample(arm=arm, stamp=stamp, tip=tip, flange=flange)
 
 
-def _forces(arm: str, stamps: FloatArray, forces: FloatArray) -> tuple[str, BaseModel]:
-    return topics.arm_measured_cf(arm), ForceSample(arm=arm, stamps=stamps.tolist(), force=forces.tolist())
+def _forces(arm: str, stamps: Values, forces: FloatArray | list[list[float]]) -> tuple[str, BaseModel]:
+    return _cf_subject(arm), ForceSample(arm=arm, stamps=_list(stamps), force=_list(forces))
 
 
 def _state(state: ArmState) -> tuple[str, BaseModel]:

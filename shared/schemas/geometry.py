@@ -18,6 +18,8 @@ from shared.schemas.numbers import JsonFloat
 
 
 def _finite(values: list[float]) -> list[float]:
+    if all(map(math.isfinite, values)):  # the usual case, without a Python loop (every published sample)
+        return values
     for i, v in enumerate(values):
         if not math.isfinite(v):
             raise ValueError(f"element {i} is not finite ({v})")
