@@ -64,11 +64,21 @@ class _Pickler(pickle.Pickler):
     dispatch_table = MappingProxyType({**copyreg.dispatch_table, np.ndarray: _reduce_array})
 
 
+# One pickler and buffer for the process (each side sends from its event loop's thread only): a new pair per
+# message cost a small one (a streamed command, ~1300 a second) a fifth more than pickle.dumps.
+_buffer = io.BytesIO()
+_pickler = _Pickler(_buffer, protocol=pickle.HIGHEST_PROTOCOL)
+
+
 def dumps(message: tuple[Any, ...]) -> bytes:
     """The pickle of ``message`` as the channel sends it (module docstring)."""
-    buffer = io.BytesIO()
-    _Pickler(buffer, protocol=pickle.HIGHEST_PROTOCOL).dump(message)
-    return buffer.getvalue()
+    _buffer.seek(0)
+    _buffer.truncate()
+    try:
+        _pickler.dump(message)
+        return _buffer.getvalue()
+    finally:
+        _pickler.clear_memo()  # neither the next message's pickle nor the last message's objects keep it
 
 
 class ChannelClosed(ConnectionError):

@@ -75,3 +75,11 @@ async def test_frames_cross_a_socket_pair() -> None:
             await asyncio.wait_for(b.receive(), 5.0)
     finally:
         await b.close()
+
+
+def test_a_message_that_cannot_be_pickled_leaves_the_next_one_whole() -> None:
+    with pytest.raises((pickle.PicklingError, TypeError, AttributeError)):
+        dumps(("status", lambda: None, np.arange(3.0)))
+    message = ("samples", [("js", ("arm1", 2.0, np.arange(6.0), np.ones(6), None))])
+    _same(message, pickle.loads(dumps(message)))
+    assert pickle.loads(dumps(("reply", 1, True, None))) == ("reply", 1, True, None)
