@@ -139,15 +139,20 @@ def _rotation_error_and_det(R: FloatArray) -> tuple[float, float]:
 
 def _rotation_error_and_det_of_columns(cols: list[list[float]]) -> tuple[float, float]:
     """:func:`_rotation_error_and_det` of the matrix whose columns are ``cols`` (Python floats)."""
-    worst = 0.0
-    for i in range(3):
-        a = cols[i]
-        for j in range(i, 3):
-            b = cols[j]
-            d = abs(a[0] * b[0] + a[1] * b[1] + a[2] * b[2] - (1.0 if i == j else 0.0))
-            if not d <= worst:  # also takes a NaN, which the caller then refuses
-                worst = d
     (a0, a1, a2), (b0, b1, b2), (c0, c1, c2) = cols
+    # |col_i . col_j - delta_ij| for i <= j, in the order of the loop over i, j it unrolls (the publisher
+    # checks ~1300 poses a second): the largest, and a NaN wherever one comes up, which the caller refuses
+    worst = 0.0
+    for d in (
+        abs(a0 * a0 + a1 * a1 + a2 * a2 - 1.0),
+        abs(a0 * b0 + a1 * b1 + a2 * b2 - 0.0),
+        abs(a0 * c0 + a1 * c1 + a2 * c2 - 0.0),
+        abs(b0 * b0 + b1 * b1 + b2 * b2 - 1.0),
+        abs(b0 * c0 + b1 * c1 + b2 * c2 - 0.0),
+        abs(c0 * c0 + c1 * c1 + c2 * c2 - 1.0),
+    ):
+        if not d <= worst:
+            worst = d
     det = a0 * (b1 * c2 - b2 * c1) - a1 * (b0 * c2 - b2 * c0) + a2 * (b0 * c1 - b1 * c0)
     return worst, det
 

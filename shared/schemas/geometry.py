@@ -50,7 +50,9 @@ class Pose(BaseModel):
 
     @model_validator(mode="after")
     def _unit_quaternion(self) -> Self:
-        n = math.sqrt(sum(v * v for v in self.orientation))
+        # runs again for every Pose a sample model takes: sum's order, without the generator
+        w, x, y, z = self.orientation
+        n = math.sqrt(w * w + x * x + y * y + z * z)
         if abs(n - 1.0) > 1e-6:
             raise ValueError(f"orientation must be a unit quaternion (norm {n:.6g})")
         return self
