@@ -109,7 +109,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numpy.typing import ArrayLike
+from numpy.typing import ArrayLike, NDArray
 
 from shared.errors import InvalidInput
 from shared.jit import AVAILABLE, njit
@@ -347,6 +347,13 @@ class TrackingFilter:
         v_new = self.v + np.clip(v_want - self.v, -adt, adt)
         v_land = e / dt
         land = (np.abs(v_land) <= np.minimum(adt, self.v_max)) & (np.abs(v_land - self.v) <= adt)
+        return self._take(goal, e, v_new, land)
+
+    def _take(
+        self, goal: FloatArray, e: FloatArray, v_new: FloatArray, land: NDArray[np.bool_] | bool
+    ) -> tuple[FloatArray, FloatArray]:
+        """The references' last step: move at ``v_new``, or land on ``goal`` where ``land``; the new state."""
+        dt = self.dt
         q_new = self.q + v_new * dt
         # A braking step lands on the target in exact arithmetic; rounding may put it a few ulps past,
         # which on a target at a joint limit is a limit violation: snap those onto the target.
@@ -435,13 +442,7 @@ class SynchronizedTrackingFilter(TrackingFilter):
         v_new = self.v + mu * dv
         v_land = e / dt
         land = bool(np.all((np.abs(v_land) <= np.minimum(adt, self.v_max)) & (np.abs(v_land - self.v) <= adt)))
-        q_new = self.q + v_new * dt
-        past = (np.sign(goal - q_new) == -np.sign(e)) & (np.abs(goal - q_new) <= 1e-12 * (1.0 + np.abs(goal)))
-        q_new = np.where(land | past, goal, q_new)
-        v_new = (q_new - self.q) / dt
-        self.q = q_new
-        self.v = v_new
-        return q_new, v_new
+        return self._take(goal, e, v_new, land)
 
 
 def _sync_kernel_py(
