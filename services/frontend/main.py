@@ -13,7 +13,7 @@ import uvicorn
 from fastapi import FastAPI
 from fastapi.staticfiles import StaticFiles
 
-from services.frontend import api, proxy, ws
+from services.frontend import api, proxy, ws, ws_proxy
 from services.frontend.settings import FrontendSettings
 from services.http import install_http
 from shared import topics
@@ -64,6 +64,7 @@ def create_app(settings: FrontendSettings | None = None) -> FastAPI:
     install_http(app, service=SERVICE)
     app.include_router(api.router)
     app.include_router(ws.router)
+    app.include_router(ws_proxy.router)
     app.include_router(proxy.router)
     web_dir = (settings or FrontendSettings()).frontend_web_dir
     if web_dir.is_dir():

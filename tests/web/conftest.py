@@ -1,0 +1,88 @@
+"""Fixtures of the workbench's browser tests: one system per test module, a real Chromium page per test.
+
+* ``workbench`` (module): ``aramis up`` with every service, on free ports (:func:`tests.system.running_system`);
+  the tests of a module share it, so each test leaves the cell as it found it or says what it expects.
+* ``page`` (function): a Playwright page in Debian's Chromium (``executable_path``; Playwright's own browser
+  download is never used), 1400 x 900, at the workbench's origin. Every test saves a screenshot of how the
+  page ended (``<tmp>/screens/<test>.png``; with ``ARAMIS_SCREENS=1``, also ``docs/screens/<test>.png``: the
+  screens the documentation shows). A JavaScript error on the page fails the test that caused it.
+
+Skipped, with the reason, where no Chromium is installed (``tests.web.browser``).
+"""
+
+from __future__ import annotations
+
+import os
+import re
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+
+import pytest
+
+from tests.system import REPO, System, running_system
+from tests.web.browser import CHROMIUM
+
+SCREENS = REPO / "docs" / "screens"
+ALL_SERVICES = {"device_sim", "robot_gateway", "frontend", "skill_learning", "fluid_worker"}
+#: Chromium's flags: no sandbox (the tests run as root in containers), WebGL on the CPU (SwiftShader: the
+#: machines have no GPU; three.js needs WebGL), nothing reached for on the network by itself.
+CHROMIUM_ARGS = [
+    "--no-sandbox",
+    "--use-angle=swiftshader",
+    "--enable-unsafe-swiftshader",
+    "--disable-quic",
+    "--no-first-run",
+    "--disable-background-networking",
+    "--disable-component-update",
+    "--disable-sync",
+]
+
+
+@pytest.fixture(scope="module")
+def workbench(tmp_path_factory: pytest.TempPathFactory) -> Iterator[System]:
+    if CHROMIUM is None:
+        pytest.skip("no Chromium found (apt-get install chromium)")
+    with running_system(tmp_path_factory.mktemp("workbench"), services=ALL_SERVICES) as system:
+        yield system
+
+
+@pytest.fixture(scope="session")
+def chromium() -> Iterator[Any]:
+    if CHROMIUM is None:
+        pytest.skip("no Chromium found (apt-get install chromium)")
+    from playwright.sync_api import sync_playwright
+
+    with sync_playwright() as p:
+        browser = p.chromium.launch(executable_path=CHROMIUM, headless=True, args=CHROMIUM_ARGS)
+        try:
+            yield browser
+        finally:
+            browser.close()
+
+
+def _screen_name(request: pytest.FixtureRequest) -> str:
+    return re.sub(r"[^A-Za-z0-9_.-]+", "_", request.node.name)
+
+
+@pytest.fixture
+def page(chromium: Any, workbench: System, request: pytest.FixtureRequest, tmp_path: Path) -> Iterator[Any]:
+    context = chromium.new_context(viewport={"width": 1400, "height": 900}, base_url=workbench.url)
+    context.set_default_timeout(20_000)
+    pg = context.new_page()
+    errors: list[str] = []
+    pg.on("pageerror", lambda exc: errors.append(str(exc)))
+    try:
+        yield pg
+    finally:
+        name = _screen_name(request)
+        shots = tmp_path / "screens"
+        shots.mkdir(exist_ok=True)
+        try:
+            pg.screenshot(path=str(shots / f"{name}.png"), full_page=True)
+            if os.environ.get("ARAMIS_SCREENS") == "1":
+                SCREENS.mkdir(parents=True, exist_ok=True)
+                pg.screenshot(path=str(SCREENS / f"{name}.png"), full_page=True)
+        finally:
+            context.close()
+    assert not errors, f"JavaScript errors on the page: {errors}"
