@@ -45,3 +45,9 @@ export function clear(el, ...children) {
 export function fmt(value, digits = 3) {
   return value === null || value === undefined || Number.isNaN(value) ? "—" : Number(value).toFixed(digits);
 }
+
+/** Adds the stylesheet ``href`` (relative to the page, e.g. "css/tasks.css") once; a view's own styles. */
+export function ensureStyle(href) {
+  if (document.querySelector(`link[rel="stylesheet"][href="${href}"]`)) return;
+  document.head.append(h("link", { rel: "stylesheet", href }));
+}
