@@ -43,12 +43,13 @@ class ServiceSettings(BaseSettings):
     cell: str = Field(default=DEFAULT_CELL, description="built-in cell name or path to a cell TOML file")
     log_level: str = Field(default="INFO")
     realtime_priority: int = Field(
-        default=0,
+        default=40,
         ge=0,
         le=99,
         description="SCHED_FIFO priority (1-99) for the control loops of the robot gateway and the simulated "
-        "cell, where the system allows it; 0 = ordinary scheduling (see shared.realtime and "
-        "docs/decisions/0005-real-time-scheduling-off-by-default.md before switching it on)",
+        "cell, where the system allows it (where it does not, they run with ordinary scheduling and the log "
+        "says so); 0 = ordinary scheduling (shared.realtime, docs/decisions/0019-real-time-scheduling-where-"
+        "permitted.md)",
     )
 
     @field_validator("data_dir")

@@ -1,11 +1,15 @@
-"""Real-time scheduling, on request, for the processes that run control cycles (thesis 3.5: one control
-thread per manipulator every 3 ms).
+"""Real-time scheduling where permitted, for the processes that run control cycles (thesis 3.5: one
+control thread per manipulator every 3 ms).
 
 The robot gateway's control tasks and the simulated controllers run on the event loop of their process's
-main thread. With ``realtime_priority`` above 0 (``ARAMIS_REALTIME_PRIORITY``), the service's entry point
-asks for ``SCHED_FIFO`` at that priority for that thread before the loop starts, as ros2_control's
-controller manager does, for lab machines (a PREEMPT_RT kernel, cores of their own) where the ordinary
-scheduler is what delays a cycle.
+main thread. The service's entry point asks for ``SCHED_FIFO`` at ``realtime_priority`` (default 40,
+``ARAMIS_REALTIME_PRIORITY``; 0 asks nothing) for that thread before the loop starts, as ros2_control's
+controller manager does. Where the system allows it (``CAP_SYS_NICE`` or an ``RLIMIT_RTPRIO`` at least the
+priority), a due tick then waits for no ordinary process: the API process, a test suite, a browser, a
+compiler. Measured on the 2-core development machine under load (docs/decisions/0019-real-time-scheduling-
+where-permitted.md): every run without it faulted arms (drive watchdogs, the switch box's fail-safe), none
+with it did. 40 is below the kernel's interrupt threads (50 on PREEMPT_RT), which must preempt a control
+loop: they deliver its datagrams.
 
 * ``SCHED_RESET_ON_FORK`` goes with it: every task the thread creates afterwards, worker threads
   included, starts with ordinary scheduling (Linux applies the flag to threads as to processes). So an
@@ -15,12 +19,9 @@ scheduler is what delays a cycle.
   for work, and the control thread waiting on a worker that ordinary scheduling has put aside spins at
   real-time priority until the kernel's real-time throttling (``sched_rt_runtime_us``, 95 % of each
   second) stops every real-time task of the machine for the rest of the second.
-* Not permitted (no ``CAP_SYS_NICE`` and an ``RLIMIT_RTPRIO`` below the priority), or not Linux: the
-  process runs on with ordinary scheduling and a warning says so and how to allow it; a control loop is
-  not refused for it, it is only less punctual.
-
-Off by default (0): on a 2-core virtual machine it showed no clear gain, and a throttled spin stops every
-arm at once. Measure before switching it on (docs/decisions/0005-real-time-scheduling-off-by-default.md).
+* Not permitted, or not Linux: the process runs on with ordinary scheduling, and the log says so and how
+  to allow it (a warning where the operator set the priority, an info line for the default); a control
+  loop is not refused for it, it is only less punctual.
 
 The other direction needs no privilege, :func:`yield_cpu`: the simulated cell, which stands in for
 controllers with CPUs of their own, can lower its own priority (``ARAMIS_DEVICE_SIM_NICE``), so that the
@@ -67,10 +68,12 @@ def _single_threaded_blas() -> None:
     threadpool_limits(limits=1, user_api="blas")  # for the life of the process: never restored
 
 
-def enter_realtime(priority: int, *, what: str) -> SchedulingResult:
+def enter_realtime(priority: int, *, what: str, requested: bool = True) -> SchedulingResult:
     """Ask for ``SCHED_FIFO`` at ``priority`` (1-99) for the calling thread; 0 asks nothing.
 
-    ``what`` names the loop in the log line. Never raises for a refusal: the result says what was got.
+    ``what`` names the loop in the log line. Never raises for a refusal: the result says what was got. A
+    refusal is a warning where the priority was ``requested`` (set by the operator), and an info line where
+    it is the default, which a machine without the privilege refuses as a matter of course.
     """
     if not 0 <= priority <= MAX_PRIORITY:
         raise ValueError(f"realtime_priority must be within 0..{MAX_PRIORITY}, got {priority}")
@@ -78,7 +81,7 @@ def enter_realtime(priority: int, *, what: str) -> SchedulingResult:
         return SchedulingResult("other", 0, "off (realtime_priority 0)")
     if not hasattr(os, "sched_setscheduler"):
         reason = "this platform has no SCHED_FIFO"
-        log.warning("%s runs with ordinary scheduling: %s", what, reason)
+        log.log(logging.WARNING if requested else logging.INFO, "%s runs with ordinary scheduling: %s", what, reason)
         return SchedulingResult("other", 0, reason)
     policy = os.SCHED_FIFO | getattr(os, "SCHED_RESET_ON_FORK", 0)
     try:
@@ -88,7 +91,7 @@ def enter_realtime(priority: int, *, what: str) -> SchedulingResult:
             f"SCHED_FIFO {priority} refused ({exc.strerror}); allow it with CAP_SYS_NICE or "
             f"'ulimit -r {priority}' (rtprio in /etc/security/limits.conf), or set ARAMIS_REALTIME_PRIORITY=0"
         )
-        log.warning("%s runs with ordinary scheduling: %s", what, reason)
+        log.log(logging.WARNING if requested else logging.INFO, "%s runs with ordinary scheduling: %s", what, reason)
         return SchedulingResult("other", 0, reason)
     _single_threaded_blas()
     log.info("%s runs with SCHED_FIFO priority %d", what, priority)

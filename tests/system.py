@@ -130,7 +130,7 @@ class System:
 
 
 @contextmanager
-def running_system(data_dir: Path, *, services: set[str]) -> Iterator[System]:
+def running_system(data_dir: Path, *, services: set[str], deadline: float = DEADLINE) -> Iterator[System]:
     """Run ``aramis up`` with the embedded default (no ARAMIS_* from the caller's environment) on free
     ports until it says it is ready and every service in ``services`` reports alive; SIGINT on exit.
     The exit code is left in ``System.proc.returncode``."""
@@ -160,7 +160,7 @@ def running_system(data_dir: Path, *, services: set[str]) -> Iterator[System]:
             stderr=subprocess.STDOUT,
         )
     try:
-        end = time.monotonic() + DEADLINE
+        end = time.monotonic() + deadline
         while True:
             health = get_json(f"http://127.0.0.1:{port}/api/health")
             entries = health["data"] if health else []

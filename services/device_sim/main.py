@@ -69,7 +69,11 @@ def main() -> None:
     logging.basicConfig(level=settings.log_level, format="%(asctime)s %(name)s %(levelname)s %(message)s")
     # The process's own thread runs the event loop and with it every control cycle; only the
     # service's entry point asks for it (an app served inside another process, a test, does not).
-    enter_realtime(settings.realtime_priority, what="the simulated cell's controller loop")
+    enter_realtime(
+        settings.realtime_priority,
+        what="the simulated cell's controller loop",
+        requested="realtime_priority" in settings.model_fields_set,
+    )
     # Before the server starts its threads, which inherit the priority; the threads that exist already
     # (BLAS's) are lowered too (see DeviceSimSettings.device_sim_nice). The controllers judge the
     # gateway's cycles by the kernel's receive times, so a simulated controller that runs late does not

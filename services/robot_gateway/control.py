@@ -272,7 +272,11 @@ async def serve(sock: socket.socket) -> None:
         stream=sys.stderr,
     )
     # This process's own thread runs the event loop and with it every control cycle.
-    enter_realtime(settings.realtime_priority, what="the robot gateway's control loop")
+    enter_realtime(
+        settings.realtime_priority,
+        what="the robot gateway's control loop",
+        requested="realtime_priority" in settings.model_fields_set,
+    )
     gateway = Gateway(cell, settings)
     server = ControlServer(gateway, channel, status_rate=settings.robot_gateway_status_rate)
     loop = asyncio.get_running_loop()

@@ -120,3 +120,28 @@ def test_yield_cpu_lowers_every_thread_of_the_process_and_those_it_starts() -> N
 def test_a_nice_out_of_range_is_refused(nice: int) -> None:
     with pytest.raises(ValueError, match="nice"):
         realtime.yield_cpu(nice, what="test loop")
+
+
+@pytest.mark.parametrize(("requested", "level"), [(True, logging.WARNING), (False, logging.INFO)])
+def test_a_refused_default_is_an_info_line_a_refused_request_a_warning(
+    monkeypatch: pytest.MonkeyPatch, caplog: pytest.LogCaptureFixture, requested: bool, level: int
+) -> None:
+    def refuse(pid: int, policy: int, param: os.sched_param) -> None:
+        raise PermissionError(1, "Operation not permitted")
+
+    monkeypatch.setattr(realtime.os, "sched_setscheduler", refuse)
+    with caplog.at_level(logging.INFO, logger="shared.realtime"):
+        result = realtime.enter_realtime(40, what="the test loop", requested=requested)
+    assert result.policy == "other"
+    assert [r.levelno for r in caplog.records if "ordinary scheduling" in r.message] == [level]
+
+
+def test_the_default_asks_for_real_time_and_an_operator_can_switch_it_off(monkeypatch: pytest.MonkeyPatch) -> None:
+    from shared.config import ServiceSettings
+
+    monkeypatch.delenv("ARAMIS_REALTIME_PRIORITY", raising=False)
+    default = ServiceSettings()
+    assert default.realtime_priority > 0 and "realtime_priority" not in default.model_fields_set
+    monkeypatch.setenv("ARAMIS_REALTIME_PRIORITY", "0")
+    off = ServiceSettings()
+    assert off.realtime_priority == 0 and "realtime_priority" in off.model_fields_set

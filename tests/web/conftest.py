@@ -43,7 +43,8 @@ CHROMIUM_ARGS = [
 def workbench(tmp_path_factory: pytest.TempPathFactory) -> Iterator[System]:
     if CHROMIUM is None:
         pytest.skip("no Chromium found (apt-get install chromium)")
-    with running_system(tmp_path_factory.mktemp("workbench"), services=ALL_SERVICES) as system:
+    # All five services, started one after another on 2 cores beside other tests: more time than one service.
+    with running_system(tmp_path_factory.mktemp("workbench"), services=ALL_SERVICES, deadline=180.0) as system:
         yield system
 
 

@@ -12,6 +12,7 @@ import contextlib
 import json
 import math
 import os
+import resource
 import signal
 import sys
 from collections.abc import AsyncIterator
@@ -77,6 +78,13 @@ async def _reaches(sim: SimProcess, arm: str, q: list[float], tol: float = 1e-4)
         await asyncio.sleep(0.02)
 
 
+def _may_use_fifo(priority: int) -> bool:
+    """Whether this process's user may ask for SCHED_FIFO at ``priority``: CAP_SYS_NICE (bit 23 of the
+    effective capabilities) or an RLIMIT_RTPRIO that high (sched(7))."""
+    caps = next(line for line in Path("/proc/self/status").read_text().splitlines() if line.startswith("CapEff:"))
+    return bool(int(caps.split()[1], 16) >> 23 & 1) or resource.getrlimit(resource.RLIMIT_RTPRIO)[0] >= priority
+
+
 @pytest.fixture
 async def gateway(sim_process: SimProcess, tmp_path: Path, nats_url: str) -> AsyncIterator[str]:
     assert sim_process.cell is not None
@@ -95,6 +103,12 @@ async def test_the_control_process_runs_the_arms_and_the_api_answers_from_its_sn
 ) -> None:
     control = (await client.get("/api/control")).json()
     assert control["running"] and control["pid"] not in (None, os.getpid()) and control["failure"] is None
+    # Real-time scheduling by default where this machine permits it (shared.realtime), the API process not.
+    fifo = os.SCHED_FIFO, GatewaySettings().realtime_priority
+    policy = os.sched_getscheduler(control["pid"]) & ~getattr(os, "SCHED_RESET_ON_FORK", 0)
+    got = policy, os.sched_getparam(control["pid"]).sched_priority
+    assert got == (fifo if _may_use_fifo(fifo[1]) else (os.SCHED_OTHER, 0))
+    assert os.sched_getscheduler(0) & ~getattr(os, "SCHED_RESET_ON_FORK", 0) == os.SCHED_OTHER
     rt = await _homed(client)
     target = [*rt["setpoint_js"][:5], rt["setpoint_js"][5] + 0.3]
     r = await client.post("/api/arms/arm1/move_jp", json={"position": target})

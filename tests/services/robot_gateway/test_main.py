@@ -24,5 +24,5 @@ def test_the_control_process_asks_for_real_time_scheduling_and_the_api_process_d
     """The control ticks run in the control process: it is the one that asks (shared.realtime), with asyncio's
     loop (asyncio.run); the API process must never be the one that delays a tick."""
     control_src = inspect.getsource(control)
-    assert "enter_realtime(settings.realtime_priority" in control_src and "asyncio.run(serve(" in control_src
+    assert "enter_realtime(\n        settings.realtime_priority," in control_src and "asyncio.run(serve(" in control_src
     assert not hasattr(gateway_main, "enter_realtime")
