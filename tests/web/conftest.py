@@ -4,7 +4,7 @@
   the tests of a module share it, so each test leaves the cell as it found it or says what it expects.
 * ``page`` (function): a Playwright page in Debian's Chromium (``executable_path``; Playwright's own browser
   download is never used), 1400 x 900, at the workbench's origin. Every test saves a screenshot of how the
-  page ended (``<tmp>/screens/<test>.png``; with ``ARAMIS_SCREENS=1``, also ``docs/screens/<test>.png``: the
+  page ended (``<tmp>/screens/<test>.png``; with ``ARAMIS_TEST_SCREENS=1``, also ``docs/screens/<test>.png``: the
   screens the documentation shows). A JavaScript error on the page fails the test that caused it.
 
 Skipped, with the reason, where no Chromium is installed (``tests.web.browser``).
@@ -48,8 +48,10 @@ def workbench(tmp_path_factory: pytest.TempPathFactory) -> Iterator[System]:
         yield system
 
 
-@pytest.fixture(scope="session")
+@pytest.fixture(scope="module")
 def chromium() -> Iterator[Any]:
+    # Per module, not per session: Playwright's sync API keeps an event loop running in this thread while
+    # it is started, and an asyncio test after it could not run its own.
     if CHROMIUM is None:
         pytest.skip("no Chromium found (apt-get install chromium)")
     from playwright.sync_api import sync_playwright
@@ -81,7 +83,7 @@ def page(chromium: Any, workbench: System, request: pytest.FixtureRequest, tmp_p
         shots.mkdir(exist_ok=True)
         try:
             pg.screenshot(path=str(shots / f"{name}.png"), full_page=True)
-            if os.environ.get("ARAMIS_SCREENS") == "1":
+            if os.environ.get("ARAMIS_TEST_SCREENS") == "1":
                 SCREENS.mkdir(parents=True, exist_ok=True)
                 pg.screenshot(path=str(SCREENS / f"{name}.png"), full_page=True)
         finally:
