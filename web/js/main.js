@@ -9,6 +9,7 @@ import { toast } from "./toast.js";
 
 const ROUTES = {
   status: () => import("./views/status.js"),
+  tasks: () => import("./views/tasks.js"),
 };
 const DEFAULT = "status";
 
