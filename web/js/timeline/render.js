@@ -17,7 +17,7 @@
 // Without spans, x is the task's order (timeline/layout.js). The editor (views/tasks.js) draws with
 // ``drawTimeline`` below, the same drawing with selection and its handles.
 import { h, clear } from "../dom.js";
-import { layoutTask } from "./layout.js";
+import { GEOMETRY, layoutTask } from "./layout.js";
 import { groupProblems } from "./model.js";
 
 export const TYPE_LABELS = {
@@ -48,6 +48,12 @@ function fit(text, px) {
   return text.length <= n ? text : `${text.slice(0, Math.max(0, n - 1))}…`;
 }
 
+/** "right.1 · 2-D" where it fits; the id alone in a narrow block (the colour says the type). */
+function idText(t, px) {
+  const full = `${t.id} · ${TYPE_LABELS[t.type] ?? t.type}`;
+  return fit(full, px) === full ? full : fit(t.id, px);
+}
+
 function problemTitle(list) {
   return list.map((p) => p.message).join("\n");
 }
@@ -55,10 +61,10 @@ function problemTitle(list) {
 /**
  * The timeline of ``task`` as an <svg>: {svg, layout}.
  * options: widths, spans, problems (grouped by model.groupProblems), selected ({kind, id|index}), editable,
- * cyclic note.
+ * zoom (a factor on the px per unit of width).
  */
-export function drawTimeline(task, { widths = {}, spans = null, problems = null, selected = null, editable = false } = {}) {
-  const layout = layoutTask(task, { widths, spans });
+export function drawTimeline(task, { widths = {}, spans = null, problems = null, selected = null, editable = false, zoom = 1 } = {}) {
+  const layout = layoutTask(task, { widths, spans, geometry: { ...GEOMETRY, unit: GEOMETRY.unit * zoom } });
   const g = layout.geometry;
   const groups = problems || { tasklet: new Map(), track: new Map(), relation: new Map(), task: [] };
   const svg = h("svg.timeline", {
@@ -171,7 +177,7 @@ function taskletBlock(t, at, bad, selected, editable, g) {
   const cls = [`type-${t.type}`, bad ? "has-problem" : "", sel ? "selected" : ""].filter(Boolean).join(" ");
   const el = h("g.tasklet", { class: cls, dataset: { tasklet: t.id, type: t.type, problems: bad ? String(bad.length) : "0" } },
     h("rect.body", { x: at.x0, y: at.y, width: w, height: g.block, rx: 4 }),
-    h("text.id", { x: at.x0 + 6, y: at.y + 14, text: fit(`${t.id} · ${TYPE_LABELS[t.type] ?? t.type}`, w - 10) }),
+    h("text.id", { x: at.x0 + 6, y: at.y + 14, text: idText(t, w - 10) }),
     h("text.label", { x: at.x0 + 6, y: at.y + 28, text: fit(t.label || "—", w - 10) }),
     h("title", { text: `${t.id} (${t.type})${t.label ? `: ${t.label}` : ""}${bad ? `\n\n${problemTitle(bad)}` : ""}` }));
   if (bad) el.append(badge(at.x1 - 20, at.y - 10, bad));

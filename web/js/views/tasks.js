@@ -49,6 +49,7 @@ class TaskEditor {
     this.validation = "pending";
     this.vseq = 0;
     this.vtimer = null;
+    this.zoom = 1;
     this.build();
   }
 
@@ -81,11 +82,15 @@ class TaskEditor {
     this.relationType = h("select", { id: "relation-type", title: "the relation a drag from a tasklet's handle draws" },
       relTypes.map((t) => h("option", { value: t, text: `${RELATION_SYMBOLS[t] ?? ""} ${t}` })));
     this.palette = h("div.palette", { id: "palette" },
-      h("span.muted", { text: "Drag onto a track:" }),
+      this.buttons.track,
+      h("span.muted", { text: "drag onto a track" }),
       types.map((t) => h("div.palette-item", { class: `type-${t}`, dataset: { paletteType: t }, title: TYPE_HELP[t] ?? t, text: TYPE_LABELS[t] ?? t })),
       h("span.spacer"),
-      h("label.relation-pick", {}, "new relation: ", this.relationType),
-      this.buttons.track);
+      h("span.zoom", {}, "zoom ",
+        button("zoom-out", "−", () => this.setZoom(this.zoom / 1.25)),
+        button("zoom-fit", "fit", () => this.fit()),
+        button("zoom-in", "+", () => this.setZoom(this.zoom * 1.25))),
+      h("label.relation-pick", {}, "relation ", this.relationType));
     this.scroll = h("div.timeline-scroll", { id: "timeline" });
     this.note = h("p.muted.timeline-note");
     this.problemList = h("ul.problem-list", { id: "problems" });
@@ -153,6 +158,21 @@ class TaskEditor {
     this.vseq++;
   }
 
+  setZoom(zoom) {
+    this.zoom = Math.min(2.5, Math.max(0.35, zoom));
+    this.render();
+  }
+
+  /** The zoom that shows the whole task in the timeline's width (or as much as is readable), at most 1. */
+  fit() {
+    const { layout } = drawTimeline(this.doc.task, { widths: this.doc.widths, zoom: 1 });
+    const g = layout.geometry;
+    const room = this.scroll.clientWidth - g.header - g.pad / 2;
+    const need = layout.width - g.header - g.pad;
+    // Not below 0.6: a block 1 unit wide still shows its id ("assistant.1").
+    this.setZoom(need > 0 && room > 0 ? Math.max(0.6, Math.min(1, room / need)) : 1);
+  }
+
   // -- opening, saving --------------------------------------------------------------------------------------
 
   async open(id) {
@@ -172,7 +192,7 @@ class TaskEditor {
       }
       this.take(stored, loadWidths(stored.id));
     }
-    this.render();
+    this.fit(); // a stored task opens whole; zoom in to read its labels
     this.validateSoon(0);
     this.refreshList();
   }
@@ -402,7 +422,7 @@ class TaskEditor {
     this.palette.classList.toggle("disabled", this.readonly);
 
     const focus = document.activeElement && this.panel.contains(document.activeElement) ? document.activeElement.name : null;
-    const { svg, layout } = drawTimeline(task, { widths: this.doc.widths, problems: groups, selected: this.selected, editable: !this.readonly });
+    const { svg, layout } = drawTimeline(task, { widths: this.doc.widths, problems: groups, selected: this.selected, editable: !this.readonly, zoom: this.zoom });
     this.svg = svg;
     this.layout = layout;
     if (!task.tracks.length) {
