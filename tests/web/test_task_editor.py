@@ -324,3 +324,84 @@ def test_a_refused_save_shows_the_services_reason(page: Any, workbench: System) 
         assert "two dominant hands" not in [t["name"] for t in listed["data"]]
     finally:
         rest(workbench, "DELETE", f"{TASKS}/{taken['id']}")
+
+
+def test_the_knot_task_is_drawn_as_its_tracks_events_and_relations_say(page: Any, workbench: System) -> None:
+    _, listed = rest(workbench, "GET", f"{TASKS}?limit=1000")
+    (knot,) = [t for t in listed["data"] if t["builtin"] == "knot"]
+    page.goto(f"/#/tasks/{knot['id']}")
+    expect(page.locator("#validity")).to_have_attribute("data-state", "valid")
+    for k, track in enumerate(knot["tracks"]):
+        expect(page.locator(f'#timeline g.track[data-track="{k}"]')).to_have_attribute(
+            "data-manipulator", track["manipulator"]
+        )
+        for t in track["tasklets"]:
+            expect(tasklet(page, t["id"])).to_have_attribute("data-type", t["type"])
+            expect(page.locator(f'#timeline [data-event-of="{t["id"]}"]')).to_have_attribute(
+                "data-type", t["event"]["type"]
+            )
+    for r, rel in enumerate(knot["relations"]):
+        drawn = page.locator(f'#timeline g.relation[data-relation="{r}"]')
+        for attr in ("type", "source", "target"):
+            expect(drawn).to_have_attribute(f"data-{attr}", rel[attr])
+
+    # Where the blocks are follows the task's order: a < b ends a before b starts, a = b and a synchronized
+    # tasklet's partner share start and end.
+    def span(tid: str) -> tuple[float, float]:
+        box = tasklet(page, tid).locator("rect.body").bounding_box()
+        assert box is not None
+        return box["x"], box["x"] + box["width"]
+
+    for rel in knot["relations"]:
+        a, b = span(rel["source"]), span(rel["target"])
+        if rel["type"] == "precedence":
+            assert a[1] <= b[0] + 0.5, rel
+        elif rel["type"] == "synchronization":
+            assert abs(a[0] - b[0]) < 0.5 and abs(a[1] - b[1]) < 0.5, rel
+    for track in knot["tracks"]:
+        for t in track["tasklets"]:
+            if t["partner"]:
+                assert span(t["id"]) == span(t["partner"])
+
+    tasklet(page, "left.2").locator("rect.body").click()
+    partner = page.locator('#panel [data-form="tasklet"] select[name="partner"]')
+    expect(partner).to_have_value("right.2")
+    expect(partner).to_be_disabled()
+
+
+def test_render_task_timeline_draws_spans_and_marks_for_other_views(page: Any, workbench: System) -> None:
+    _, knot = rest(workbench, "GET", f"{TASKS}/builtin/knot")
+    page.goto("/#/status")
+    spans = [
+        {"tasklet": "left.1", "t_start": 10.0, "t_end": 13.0},
+        {"tasklet": "right.1", "t_start": 13.0, "t_end": 14.5},
+    ]
+    page.evaluate(
+        """async ([task, spans]) => {
+          const { renderTaskTimeline } = await import("/js/timeline/render.js");
+          const box = document.createElement("div");
+          box.id = "drawn";
+          document.body.append(box); // beside the view: the router owns #view
+          window.drawn = renderTaskTimeline(box, task, { spans });
+        }""",
+        [knot, spans],
+    )
+    left, right = (page.locator(f'#drawn g.tasklet[data-tasklet="{t}"] rect.body') for t in ("left.1", "right.1"))
+    lb, rb = left.bounding_box(), right.bounding_box()
+    assert lb is not None and rb is not None
+    # 3 s and 1.5 s, the second starting where the first ends: on one time axis.
+    assert abs(rb["width"] / lb["width"] - 0.5) < 0.02
+    assert abs(rb["x"] - (lb["x"] + lb["width"])) < 0.5
+    expect(page.locator("#drawn g.tasklet")).to_have_count(2)
+    others = [t["id"] for tr in knot["tracks"] for t in tr["tasklets"] if t["id"] not in ("left.1", "right.1")]
+    expect(page.locator("#drawn .timeline-missing")).to_have_text(f"no primitive: {', '.join(others)}")
+
+    # A rejection's reason on the tasklet it names, the task drawn in its order.
+    page.evaluate(
+        """([task, problems]) => window.drawn.update(task, { problems })""",
+        [knot, [{"tasklets": ["right.2"], "message": "no turning point"}]],
+    )
+    marked = page.locator('#drawn g.tasklet[data-tasklet="right.2"]')
+    expect(marked).to_have_attribute("data-problems", "1")
+    expect(marked.locator("title").first).to_contain_text("no turning point")
+    expect(page.locator("#drawn g.tasklet")).to_have_count(len(others) + 2)
