@@ -161,6 +161,18 @@ def test_author_a_two_track_task_by_drag_and_drop(page: Any, workbench: System) 
     expect(page.locator("#timeline g.tasklet")).to_have_count(4)
     expect(page.locator('#timeline g.relation[data-source="left.1"][data-target="right.2"]')).to_be_visible()
     expect(page.locator("#validity")).to_have_attribute("data-state", "valid")
+
+    # An update of the stored task (PUT): a label, then Save.
+    tasklet(page, "right.1").locator("rect.body").click()
+    label = page.locator('#panel [data-form="tasklet"] input[name="label"]')
+    label.fill("reach the needle")
+    label.press("Tab")
+    expect(page.locator("#dirty")).to_have_text("● unsaved changes")
+    page.locator("#save").click()
+    expect(page.locator("#save-status")).to_have_text(f"saved task {task_id}")
+    _, updated = rest(workbench, "GET", f"{TASKS}/{task_id}")
+    assert updated["tracks"][0]["tasklets"][0]["label"] == "reach the needle"
+    assert updated["relations"] == stored["relations"]
     assert rest(workbench, "DELETE", f"{TASKS}/{task_id}")[0] == 204
 
 
