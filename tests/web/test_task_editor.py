@@ -95,6 +95,18 @@ def test_author_a_two_track_task_by_drag_and_drop(page: Any, workbench: System) 
     expect(relation).to_have_attribute("data-type", "precedence")
     expect(relation).to_have_attribute("data-source", "left.1")
     expect(relation).to_have_attribute("data-target", "right.2")
+    # Edited in the side panel (its type), deleted, and back by undo.
+    relation.locator("circle.sym").click()
+    kind = page.locator('#panel [data-form="relation"] select[name="type"]')
+    kind.select_option("exclusion")
+    expect(relation).to_have_attribute("data-type", "exclusion")
+    page.locator("#delete-relation").click()
+    expect(page.locator("#timeline g.relation")).to_have_count(0)
+    page.locator("#undo").click()
+    expect(relation).to_have_attribute("data-type", "exclusion")
+    relation.locator("circle.sym").click()
+    kind.select_option("precedence")
+    expect(relation).to_have_attribute("data-type", "precedence")
 
     # A synchronized tasklet without its partner: a problem, drawn on that tasklet and no other.
     drop(page, "synchronized", 1, 700)
