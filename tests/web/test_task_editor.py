@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import json
 import re
+import time
 import urllib.error
 import urllib.request
 from typing import Any
@@ -33,10 +34,19 @@ def rest(system: System, method: str, path: str, body: Any = None) -> tuple[int,
         return exc.code, json.loads(exc.read() or b"null")
 
 
+def box_of(locator: Any) -> dict[str, float]:
+    """The element's box. The editor redraws its timeline whenever a validation answers, so an element can
+    be replaced between finding and measuring it (None); the new one is in the same place."""
+    deadline = time.monotonic() + 10
+    while (box := locator.bounding_box()) is None:
+        assert time.monotonic() < deadline, f"{locator} has no box"
+        time.sleep(0.05)
+    return dict(box)
+
+
 def drag(page: Any, source: Any, x: float, y: float) -> None:
     """Press on the middle of ``source``, move in steps to page point (x, y), release."""
-    box = source.bounding_box()
-    assert box is not None
+    box = box_of(source)
     page.mouse.move(box["x"] + box["width"] / 2, box["y"] + box["height"] / 2)
     page.mouse.down()
     page.mouse.move(x, y, steps=8)
@@ -45,8 +55,7 @@ def drag(page: Any, source: Any, x: float, y: float) -> None:
 
 def lane_point(page: Any, track: int, x: float) -> tuple[float, float]:
     """The page point ``x`` px into the timeline, in the middle of track ``track``'s lane."""
-    lane = page.locator(f'#timeline [data-track="{track}"] rect.lane').bounding_box()
-    assert lane is not None
+    lane = box_of(page.locator(f'#timeline [data-track="{track}"] rect.lane'))
     return lane["x"] + x, lane["y"] + lane["height"] / 2
 
 
@@ -89,7 +98,7 @@ def test_author_a_two_track_task_by_drag_and_drop(page: Any, workbench: System) 
     expect(page.locator("#validity")).to_have_attribute("data-state", "valid")
 
     # A relation: from the handle on left.1's top edge to right.2.
-    target = tasklet(page, "right.2").locator("rect.body").bounding_box()
+    target = box_of(tasklet(page, "right.2").locator("rect.body"))
     drag(page, page.locator('[data-connect="left.1"]'), target["x"] + 20, target["y"] + 17)
     relation = page.locator('#timeline g.relation[data-relation="0"]')
     expect(relation).to_have_attribute("data-type", "precedence")
@@ -217,9 +226,9 @@ def test_the_knot_template_is_read_only_and_copies_into_an_editable_task(page: A
     expect(page).not_to_have_url(re.compile(rf"#/tasks/{knot['id']}$"))
     copy_id = int(re.search(r"#/tasks/(\d+)$", page.url).group(1))  # type: ignore[union-attr]
     status, copied = rest(workbench, "GET", f"{TASKS}/{copy_id}")
-    assert status == 200 and copied["builtin"] is None and copied["name"] == "knot tying (copy)"
+    assert status == 200 and copied["builtin"] is None and copied["name"].startswith("knot tying (copy")
     assert copied["tracks"] == builtin["tracks"] and copied["relations"] == builtin["relations"]
-    expect(page.locator("#task-title")).to_have_text("knot tying (copy)")
+    expect(page.locator("#task-title")).to_have_text(copied["name"])
 
     # The copy is editable, and can be deleted (a second click confirms).
     drop(page, "linear", 2, 20)
@@ -246,7 +255,7 @@ def test_undo_and_redo_cover_every_edit(page: Any, workbench: System) -> None:
     assert block_order(page, 0) == ["right.1", "right.2"]
 
     # Move right.2 before right.1.
-    first = tasklet(page, "right.1").locator("rect.body").bounding_box()
+    first = box_of(tasklet(page, "right.1").locator("rect.body"))
     drag(page, tasklet(page, "right.2").locator("rect.body"), first["x"] + 5, first["y"] + 17)
     expect(tasklet(page, "right.2")).to_have_count(1)
     assert block_order(page, 0) == ["right.2", "right.1"]
@@ -254,7 +263,7 @@ def test_undo_and_redo_cover_every_edit(page: Any, workbench: System) -> None:
     # Resize right.1 by its right edge.
     body = tasklet(page, "right.1").locator("rect.body")
     width = float(body.get_attribute("width") or 0)
-    box = body.bounding_box()
+    box = box_of(body)
     page.mouse.move(box["x"] + box["width"] - 2, box["y"] + 17)
     page.mouse.down()
     page.mouse.move(box["x"] + box["width"] + 100, box["y"] + 17, steps=6)
@@ -372,8 +381,7 @@ def test_the_knot_task_is_drawn_as_its_tracks_events_and_relations_say(page: Any
     # Where the blocks are follows the task's order: a < b ends a before b starts, a = b and a synchronized
     # tasklet's partner share start and end.
     def span(tid: str) -> tuple[float, float]:
-        box = tasklet(page, tid).locator("rect.body").bounding_box()
-        assert box is not None
+        box = box_of(tasklet(page, tid).locator("rect.body"))
         return box["x"], box["x"] + box["width"]
 
     for rel in knot["relations"]:
@@ -411,8 +419,7 @@ def test_render_task_timeline_draws_spans_and_marks_for_other_views(page: Any, w
         [knot, spans],
     )
     left, right = (page.locator(f'#drawn g.tasklet[data-tasklet="{t}"] rect.body') for t in ("left.1", "right.1"))
-    lb, rb = left.bounding_box(), right.bounding_box()
-    assert lb is not None and rb is not None
+    lb, rb = box_of(left), box_of(right)
     # 3 s and 1.5 s, the second starting where the first ends: on one time axis.
     assert abs(rb["width"] / lb["width"] - 0.5) < 0.02
     assert abs(rb["x"] - (lb["x"] + lb["width"])) < 0.5

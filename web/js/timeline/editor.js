@@ -118,6 +118,9 @@ export function attachEditor({ scroll, palette, current, actions }) {
 
   function onTimelineDown(event) {
     if (event.button !== 0 || drag) return;
+    // The keys go to the timeline now (Delete, Ctrl+Z), and a field being typed in commits its change first;
+    // the default action that would move the focus is prevented below, so this is done by hand.
+    if (document.activeElement instanceof HTMLElement && document.activeElement !== document.body) document.activeElement.blur();
     const { readonly } = current();
     const t = event.target;
     const resize = t.closest("[data-resize]");

@@ -149,11 +149,17 @@ class TaskEditor {
     });
     this.onKey = (event) => this.key(event);
     document.addEventListener("keydown", this.onKey);
+    // A reload or a closed tab would lose what is not stored; the browser asks first.
+    this.onUnload = (event) => {
+      if (!this.readonly && this.dirty && this.doc.task.tracks.length) event.preventDefault();
+    };
+    window.addEventListener("beforeunload", this.onUnload);
   }
 
   destroy() {
     this.detach();
     document.removeEventListener("keydown", this.onKey);
+    window.removeEventListener("beforeunload", this.onUnload);
     clearTimeout(this.vtimer);
     this.vseq++;
   }
