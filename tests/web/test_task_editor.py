@@ -419,11 +419,14 @@ def test_render_task_timeline_draws_spans_and_marks_for_other_views(page: Any, w
         [knot, spans],
     )
     left, right = (page.locator(f'#drawn g.tasklet[data-tasklet="{t}"] rect.body') for t in ("left.1", "right.1"))
-    lb, rb = box_of(left), box_of(right)
+    expect(right).to_be_visible()
+    lx, lw, rx, rw = (float(r.get_attribute(a) or "nan") for r in (left, right) for a in ("x", "width"))
     # 3 s and 1.5 s, the second starting where the first ends: on one time axis.
-    assert abs(rb["width"] / lb["width"] - 0.5) < 0.02
-    assert abs(rb["x"] - (lb["x"] + lb["width"])) < 0.5
+    assert abs(rw / lw - 0.5) < 0.01
+    assert abs(rx - (lx + lw)) < 0.01
     expect(page.locator("#drawn g.tasklet")).to_have_count(2)
+    # Styled in a view other than the editor's: the drawing brings its stylesheet (an unstyled lane is black).
+    expect(page.locator("#drawn rect.lane").first).not_to_have_css("fill", "rgb(0, 0, 0)")
     others = [t["id"] for tr in knot["tracks"] for t in tr["tasklets"] if t["id"] not in ("left.1", "right.1")]
     expect(page.locator("#drawn .timeline-missing")).to_have_text(f"no primitive: {', '.join(others)}")
 

@@ -14,9 +14,10 @@
 //              ({tasklets: [body.field], message: body.message})
 //   onSelect   optional: called with {kind: "tasklet", id} when a tasklet is clicked
 //
-// Without spans, x is the task's order (timeline/layout.js). The editor (views/tasks.js) draws with
+// It loads the drawing's stylesheet (css/tasks.css) itself. Without spans, x is the task's order
+// (timeline/layout.js). The editor (views/tasks.js) draws with
 // ``drawTimeline`` below, the same drawing with selection and its handles.
-import { h, clear } from "../dom.js";
+import { h, clear, ensureStyle } from "../dom.js";
 import { GEOMETRY, layoutTask } from "./layout.js";
 import { groupProblems } from "./model.js";
 
@@ -226,6 +227,7 @@ function normalizeProblems(task, problems) {
 
 /** See the module header. */
 export function renderTaskTimeline(container, task, options = {}) {
+  ensureStyle("css/tasks.css"); // the drawing's styles, in whichever view draws it
   const draw = (t, opts) => {
     const problems = opts.problems ? normalizeProblems(t, opts.problems) : null;
     const { svg, layout } = drawTimeline(t, { spans: opts.spans || null, problems });
