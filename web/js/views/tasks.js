@@ -235,9 +235,15 @@ class TaskEditor {
     const creating = this.meta.id == null;
     this.buttons.save.disabled = true;
     this.setStatus("saving…");
+    const sent = this.doc.task;
     try {
-      const stored = creating ? await api.createTask(this.doc.task) : await api.updateTask(this.meta.id, this.doc.task);
-      this.take(stored);
+      const stored = creating ? await api.createTask(sent) : await api.updateTask(this.meta.id, sent);
+      if (this.doc.task === sent) this.take(stored);
+      else {
+        // Edited while the request was out: keep the edit, which is unsaved now.
+        this.meta = { id: stored.id, builtin: stored.builtin ?? null };
+        this.saved = JSON.stringify(api.bodyOf(stored));
+      }
       localStorage.setItem(widthsKey(stored.id), JSON.stringify(this.doc.widths));
       // The URL names the task now; replaceState, because a hash change would open it afresh (and lose undo).
       history.replaceState(null, "", `#/tasks/${stored.id}`);
