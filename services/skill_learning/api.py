@@ -31,7 +31,10 @@ def get_recorder(request: Request) -> Recorder:
     return recorder
 
 
-SessionDep = Annotated[AsyncSession, Depends(get_session)]
+# scope="function": the transaction ends (commits) before the response starts. FastAPI's default ends a
+# yield dependency after the response is sent, so a client that read right after a 204 could miss the delete,
+# and a commit that failed would follow a success answer.
+SessionDep = Annotated[AsyncSession, Depends(get_session, scope="function")]
 RecorderDep = Annotated[Recorder, Depends(get_recorder)]
 
 
