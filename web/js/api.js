@@ -92,3 +92,10 @@ export function socket(path, onMessage, onStatus = () => {}) {
     if (ws) ws.close();
   };
 }
+
+/** The ApiError a service's error ``body`` (parsed JSON) with HTTP ``status`` stands for: for requests made
+ * without ``request`` (an XMLHttpRequest that reports upload progress). */
+export function errorFrom(status, body) {
+  const [message, field] = explain(status, body);
+  return new ApiError(status, message, field, body);
+}
