@@ -9,6 +9,8 @@ import { toast } from "./toast.js";
 
 const ROUTES = {
   status: () => import("./views/status.js"),
+  online: () => import("./views/online.js"),
+  recordings: () => import("./views/recordings.js"),
 };
 const DEFAULT = "status";
 
