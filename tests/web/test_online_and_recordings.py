@@ -188,6 +188,22 @@ def test_get_primitives_shows_each_tasklet_of_a_generated_knot_on_its_track(page
     page.goto(f"/#/recordings/{ds['id']}")
     expect(page.locator("#ds-title")).to_contain_text("knot demonstration 0")
     expect(page.locator("#prim-task")).to_have_value(str(task["id"]))
+    # a time range typed in: a bad one is refused naming the field, a good one is read with the service's count
+    page.locator("#plot-t1").fill("soon")
+    page.locator("#plot-apply").click()
+    expect(page.locator("#plot-error")).to_contain_text("to: expected a number of seconds")
+    page.locator("#plot-t0").fill("2")
+    page.locator("#plot-t1").fill("4.5")
+    page.locator("#plot-apply").click()
+    expect(page.locator("#plot-error")).to_be_empty()
+    cp = "arm.arm1.measured_cp"
+    ranged = rest.get(f"{SL}/datasets/{ds['id']}/samples/{cp}", params={"t0": 2.0, "t1": 4.5}).json()
+    expect(page.locator("#plot")).to_have_attribute("data-total", str(ranged["total"]))
+    # the tip's velocity: evenly taken samples (stride), three components and the speed
+    page.locator("#plot-kind").select_option("tip-velocity")
+    page.locator("#plot-whole").click()
+    expect(page.locator("#plot svg.chart polyline.series")).to_have_count(4)
+    expect(page.locator("#plot-state")).to_contain_text("stride")
     page.locator("#prim-start").click()
     expect(page.locator("#prim-state")).to_contain_text("running the pipeline")
     result = page.locator("#primitives")
