@@ -8,9 +8,11 @@ arms as it found them.
 
 from __future__ import annotations
 
+import os
 import re
 import time
 from collections.abc import Iterator
+from pathlib import Path
 from typing import Any
 
 import httpx
@@ -19,12 +21,13 @@ from playwright.sync_api import expect
 
 from services.skill_learning.core.demonstration import Variant, knot_tying_demonstration
 from services.skill_learning.demo_store import demonstration_npz
-from tests.system import System
+from tests.system import REPO, System
 
 SL = "/api/skill_learning"
 GW = "/api/robot_gateway"
 HOMING = 60_000  # ms: online control answers once the program's arms stand homed (~10 s at most)
 PIPELINE = 60_000  # ms: the demonstration pipeline on a loaded machine
+SCREENS = REPO / "docs" / "screens"  # as tests/web/conftest.py writes them with ARAMIS_SCREENS=1
 
 
 @pytest.fixture(scope="module")
@@ -48,6 +51,16 @@ def _knot_task(rest: httpx.Client) -> dict[str, Any]:
     tasks = rest.get(f"{SL}/tasks", params={"limit": 1000}).json()["data"]
     task: dict[str, Any] = next(t for t in tasks if t["builtin"] == "knot")
     return task
+
+
+def _screen(page: Any, tmp_path: Path, name: str) -> None:
+    """A screenshot of the page mid-test, beside the one the fixture takes at its end (tests/web/conftest.py)."""
+    shots = tmp_path / "screens"
+    shots.mkdir(exist_ok=True)
+    page.screenshot(path=str(shots / f"{name}.png"), full_page=True)
+    if os.environ.get("ARAMIS_SCREENS") == "1":
+        SCREENS.mkdir(parents=True, exist_ok=True)
+        page.screenshot(path=str(SCREENS / f"{name}.png"), full_page=True)
 
 
 def _reset(rest: httpx.Client, arm: str, seconds: float = 15.0) -> str:
@@ -102,7 +115,9 @@ def _start_online(page: Any, rest: httpx.Client, attempts: int = 3) -> str:
     )
 
 
-def test_online_control_writes_data_with_an_activity_and_the_recording_plots_it(page: Any, rest: httpx.Client) -> None:
+def test_online_control_writes_data_with_an_activity_and_the_recording_plots_it(
+    page: Any, rest: httpx.Client, tmp_path: Path
+) -> None:
     before = rest.get(f"{GW}/arms/arm1").json()["state"]
     try:
         page.goto("/#/online")
@@ -126,6 +141,7 @@ def test_online_control_writes_data_with_an_activity_and_the_recording_plots_it(
         page.locator("#activity-set").click()
         expect(page.locator("#activity-current")).to_have_text("4 · wind the thread, first loop")
         expect(page.locator("#online-recording")).to_contain_text(re.compile(r"[1-9]\d* samples"))
+        _screen(page, tmp_path, "online_control_running")
         page.locator("#online-stop").click()
         expect(page.locator("#online-summary")).to_have_text("not running", timeout=30_000)
         assert rest.get(f"{GW}/online").json()["running"] is False

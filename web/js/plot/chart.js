@@ -88,7 +88,9 @@ export function createChart(el, { height = 320, onZoom = () => {}, onReset = () 
         s("title", { text: `${(a.t - data.origin).toFixed(3)} s: ${a.code} · ${a.label}` }),
         s("line", { x1: x, x2: x, y1: y1, y2: y0 }),
         s("path", { class: "marker", d: `M${x},${y0} l-5,8 h10 z` }),
-        shown ? s("text", { x: x + 3, y: y1 - 5, text: `${a.code} · ${a.label}` }) : null));
+        // a label near the right end is drawn to the left of its line, not cut off by the plot's edge
+        shown ? s("text", { x: x1 - x < 160 ? x - 3 : x + 3, y: y1 - 5, "text-anchor": x1 - x < 160 ? "end" : "start",
+          text: `${a.code} · ${a.label}` }) : null));
     }
     svg.append(notes);
     const legend = s("g", { class: "legend" });
