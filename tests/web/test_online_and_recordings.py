@@ -82,7 +82,7 @@ def _leave(rest: httpx.Client, arm: str, state: str) -> None:
     assert rest.get(f"{GW}/arms/{arm}").json()["state"] == state
 
 
-def _start_online(page: Any, rest: httpx.Client, attempts: int = 3) -> str:
+def _start_online(page: Any, rest: httpx.Client, attempts: int = 5) -> str:
     """Press Start until online control runs; the data set's name.
 
     A simulated cell starved of CPU on a loaded machine faults on its own (its foot-switch box falls silent:
@@ -193,6 +193,11 @@ def test_online_control_writes_data_with_an_activity_and_the_recording_plots_it(
         ).json()
         expect(page.locator("#plot")).to_have_attribute("data-total", str(zoomed["total"]))
         assert 0 < zoomed["total"] < whole
+        # a double click reads the whole stream again, the annotation back on the axis
+        chart.dblclick()
+        expect(page.locator("#plot")).to_have_attribute("data-total", str(whole))
+        assert float(chart.get_attribute("data-t0") or "nan") == js["t_first"]
+        expect(mark).to_be_visible()
 
     finally:
         _leave(rest, "arm1", before)

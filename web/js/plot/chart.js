@@ -60,7 +60,9 @@ export function createChart(el, { height = 320, onZoom = () => {}, onReset = () 
     for (const v of xt) {
       const x = X(v + data.origin);
       grid.append(s("line", { x1: x, x2: x, y1: y1, y2: y0 }));
-      grid.append(s("text", { class: "tick x", x, y: y0 + 16, "text-anchor": "middle", text: tickLabel(v, xt) }));
+      if (x < x1 - 24) { // the last label would sit on the axis' own label
+        grid.append(s("text", { class: "tick x", x, y: y0 + 16, "text-anchor": "middle", text: tickLabel(v, xt) }));
+      }
     }
     grid.append(s("text", { class: "axis-label", x: x1, y: height - 2, "text-anchor": "end", text: "t, s" }));
     grid.append(s("text", { class: "axis-label", x: 4, y: y1 - 18, text: data.unit || "" }));

@@ -111,7 +111,7 @@ export async function mount(root, { path, query }) {
     h("td.num", { text: String(d.id) }),
     h("td.name", { text: d.name }),
     h("td", { text: d.program }),
-    h("td.num", { text: when(d.started) }),
+    h("td.num.when", { text: d.started > 1e8 ? when(d.started).replace(" ", "\n") : when(d.started) }),
     h("td.num", { text: duration(d) === null ? "—" : `${duration(d).toFixed(1)} s` }),
     h("td", { class: `status ${d.status}`, text: d.status }))));
     countLine.textContent = `${rows.length} of ${list.length} data sets`;
