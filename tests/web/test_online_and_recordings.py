@@ -141,7 +141,7 @@ def test_online_control_writes_data_with_an_activity_and_the_recording_plots_it(
         page.locator("#activity-set").click()
         expect(page.locator("#activity-current")).to_have_text("4 · wind the thread, first loop")
         expect(page.locator("#online-recording")).to_contain_text(re.compile(r"[1-9]\d* samples"))
-        _screen(page, tmp_path, "online_control_running")
+        _screen(page, tmp_path, "online_control_recording")
         page.locator("#online-stop").click()
         expect(page.locator("#online-summary")).to_have_text("not running", timeout=30_000)
         assert rest.get(f"{GW}/online").json()["running"] is False
