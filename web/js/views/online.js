@@ -9,12 +9,11 @@
 //
 // What runs is shown per arm from the gateway's own state (/ws/robot_gateway/state carries online.arm_states),
 // so an arm that faulted while online control runs is shown in red with its fault, not as "running".
-import { socket } from "../api.js";
+import { get, socket } from "../api.js";
 import { h, clear, ensureStyle } from "../dom.js";
 import { toast } from "../toast.js";
 import * as api from "../online/api.js";
 import { ACTIVITIES, labelOf } from "../online/activities.js";
-import { get } from "../api.js";
 
 export const title = "Online control";
 
