@@ -10,6 +10,8 @@ import { toast } from "./toast.js";
 const ROUTES = {
   status: () => import("./views/status.js"),
   tasks: () => import("./views/tasks.js"),
+  online: () => import("./views/online.js"),
+  recordings: () => import("./views/recordings.js"),
 };
 const DEFAULT = "status";
 
