@@ -82,7 +82,7 @@ def _leave(rest: httpx.Client, arm: str, state: str) -> None:
     assert rest.get(f"{GW}/arms/{arm}").json()["state"] == state
 
 
-def _start_online(page: Any, rest: httpx.Client, attempts: int = 5) -> str:
+def _start_online(page: Any, rest: httpx.Client, attempts: int = 2) -> str:
     """Press Start until online control runs; the data set's name.
 
     A simulated cell starved of CPU on a loaded machine faults on its own (its foot-switch box falls silent:
