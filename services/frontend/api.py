@@ -6,6 +6,7 @@ from typing import Any
 
 from fastapi import APIRouter, Request
 
+from services.frontend.geometry import cell_geometry
 from shared.cell import CellConfig, builtin_cells
 
 router = APIRouter(prefix="/api")
@@ -21,6 +22,12 @@ async def health(request: Request) -> dict[str, Any]:
 async def cell(request: Request) -> CellConfig:
     config: CellConfig = request.app.state.cell
     return config
+
+
+@router.get("/cell/geometry", summary="The cell's kinematics, link boxes, ports, masters and tissue, for the 3-D view")
+async def geometry(request: Request) -> dict[str, Any]:
+    # A few milliseconds per call; the page asks once per visit, so nothing is cached.
+    return cell_geometry(request.app.state.cell)
 
 
 @router.get("/cells", summary="Built-in cell configurations")
