@@ -9,6 +9,8 @@ import { toast } from "./toast.js";
 
 const ROUTES = {
   status: () => import("./views/status.js"),
+  cell: () => import("./views/cell.js"),
+  arms: () => import("./views/arms.js"),
 };
 const DEFAULT = "status";
 
@@ -74,6 +76,6 @@ async function start() {
 }
 
 // Parts of the shell that stay on every view (the safety bar, the bus indicator).
-const SHELL_PARTS = [() => import("./bus.js")];
+const SHELL_PARTS = [() => import("./bus.js"), () => import("./safety.js")];
 
 start();
