@@ -141,8 +141,9 @@ export function armPanel(arm) {
 
   const el = h("section.arm-panel", { dataset: { arm: name } },
     h("div.head", {}, h("h3", { text: name }), state, flags, h("span.muted.model", { text: `${arm.model} · ${arm.role}${arm.instrument ? ` · ${arm.instrument.kind}` : ""}` })),
-    fault,
+    // The commands first and always in the same place: a fault or refusal appearing never moves a button.
     h("div.commands", {}, Object.values(buttons)),
+    fault,
     refusal,
     rejection,
     h("table.joints", {},

@@ -90,9 +90,17 @@ export async function mount(root, { query }) {
   window.__aramisCell = exposed;
 
   let dismissed = null;
+  // The newest state waits for the next animation frame: however fast states come, each frame applies one
+  // (the newest), so the page's work per second is bounded by its frame rate and drawing comes first.
+  let pending = null;
   const off = watchGateway((g) => {
     stats.stateRate = g.rate;
     stats.states = g.count;
+    pending = g;
+  });
+  // What each arm's panel and list entry last showed: an unchanged arm is not touched (most states at rest).
+  const shownKey = new Map();
+  function apply(g) {
     setText(rate, `${fmt(g.rate, 1)} states/s${g.connected ? "" : ` · ${g.reason}`}`);
     setClass(rate, g.connected ? "rate muted" : "rate dead");
     const m = g.message;
@@ -104,6 +112,12 @@ export async function mount(root, { query }) {
     for (const a of geometry.arms) {
       const s = armOf(m, a.name);
       if (!s) continue;
+      if (s.state === "FAULT") faults.push(`${a.name}: ${s.fault}`);
+      const key = [s.state, s.is_homed, s.is_busy, s.fault, s.source, s.last_rejection?.reason, s.measured_js,
+        s.setpoint_js, s.instrument?.measured_js, s.measured_cp?.tip?.position, s.port?.distance, s.port?.inserted,
+        [...shown].join(" ")].join("|");
+      if (shownKey.get(a.name) === key) continue;
+      shownKey.set(a.name, key);
       const model = scene.arms.get(a.name);
       model.update(s.measured_js, s.instrument?.measured_js ?? null);
       model.highlight(s.state === "FAULT", shown);
@@ -116,7 +130,6 @@ export async function mount(root, { query }) {
       setClass(item.querySelector(".state"), `state ${STATE_CLASS[s.state] ?? "off"}`);
       setText(item.querySelector(".state"), `${s.state}${s.is_homed ? " · homed" : ""}`);
       setText(item.querySelector(".reason"), s.fault ?? "");
-      if (s.state === "FAULT") faults.push(`${a.name}: ${s.fault}`);
     }
     exposed.highlighted = [...shown];
     const faultText = faults.map((f) => `FAULT ${f}`).join("\n");
@@ -132,13 +145,17 @@ export async function mount(root, { query }) {
       clear(collisionNote, key ? [h("span", { text: `collision (newest refusal): ${[...shown].join(", ")} ` }),
         h("button", { text: "dismiss", on: { click: () => { dismissed = hitKey; } } })] : []);
     }
-  });
+  }
 
   // Drawing: every animation frame; the frame rate over each second.
   let raf = 0;
   let t0 = performance.now();
   let n = 0;
   const draw = (now) => {
+    if (pending) {
+      apply(pending);
+      pending = null;
+    }
     scene.render();
     stats.frames += 1;
     n += 1;
