@@ -95,7 +95,12 @@ def click_until(page: Any, system: System, command: str, what: str, done: Callab
     p = panel(page)
     for _ in range(3):
         wait_until("the e-stop released", lambda: not switches(system)["emergency_stop"])
-        p.locator(f'button[data-command="{command}"]').click()
+        button = p.locator(f'button[data-command="{command}"]')
+        try:
+            expect(button).to_be_enabled(timeout=5000)
+        except AssertionError:
+            return  # the arm changed state meanwhile (a fault): the caller looks again
+        button.click()
         deadline = time.monotonic() + 30.0
         while time.monotonic() < deadline:
             if done():
@@ -113,7 +118,7 @@ def click_until(page: Any, system: System, command: str, what: str, done: Callab
 def enable_and_home(page: Any, system: System) -> None:
     """Enable and home arm1 through its panel's buttons; the gateway says when it stands homed. A FAULT left
     by a loaded machine (a drive's watchdog expiring) is reset first, as a person would."""
-    for _ in range(4):
+    for _ in range(8):
         s = arm_state(system)
         if s["state"] == "ENABLED" and s["is_homed"] and not s["is_busy"]:
             return
@@ -153,6 +158,7 @@ def drawn(page: Any) -> dict[str, Any]:
 def slider_click(page: Any, joint: int, value_deg: float) -> None:
     """Click joint ``joint``'s slider where its track shows ``value_deg``, as a person would aim it."""
     slider = panel(page).locator(f'input[type="range"][data-joint="{joint}"]')
+    expect(slider).to_be_enabled()  # the panel has seen the arm ENABLED and homed
     lo, hi = (float(slider.get_attribute(k) or "nan") for k in ("min", "max"))
     box = slider.bounding_box()
     assert box is not None
