@@ -12,6 +12,8 @@ const ROUTES = {
   tasks: () => import("./views/tasks.js"),
   online: () => import("./views/online.js"),
   recordings: () => import("./views/recordings.js"),
+  cell: () => import("./views/cell.js"),
+  arms: () => import("./views/arms.js"),
 };
 const DEFAULT = "status";
 
@@ -77,6 +79,6 @@ async function start() {
 }
 
 // Parts of the shell that stay on every view (the safety bar, the bus indicator).
-const SHELL_PARTS = [() => import("./bus.js")];
+const SHELL_PARTS = [() => import("./bus.js"), () => import("./safety.js")];
 
 start();
