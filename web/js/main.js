@@ -9,11 +9,11 @@ import { toast } from "./toast.js";
 
 const ROUTES = {
   status: () => import("./views/status.js"),
-  tasks: () => import("./views/tasks.js"),
-  online: () => import("./views/online.js"),
-  recordings: () => import("./views/recordings.js"),
   cell: () => import("./views/cell.js"),
   arms: () => import("./views/arms.js"),
+  online: () => import("./views/online.js"),
+  tasks: () => import("./views/tasks.js"),
+  recordings: () => import("./views/recordings.js"),
 };
 const DEFAULT = "status";
 
