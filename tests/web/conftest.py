@@ -26,11 +26,16 @@ from tests.web.browser import CHROMIUM
 SCREENS = REPO / "docs" / "screens"
 ALL_SERVICES = {"device_sim", "robot_gateway", "frontend", "skill_learning", "fluid_worker"}
 #: Chromium's flags: no sandbox (the tests run as root in containers), WebGL on the CPU (SwiftShader: the
-#: machines have no GPU; three.js needs WebGL), nothing reached for on the network by itself.
+#: machines have no GPU; three.js needs WebGL), nothing reached for on the network by itself. Headless
+#: Chromium's own frame pacing with a software compositor gave the 3-D view 14-18 animation frames a second
+#: on an idle 2-core machine whatever the page drew (a page that only clears its canvas got 40-55); without
+#: the frame-rate limit the page's requestAnimationFrame loop runs as fast as the page draws, which is what
+#: the frame-rate test means to measure (decision 0022).
 CHROMIUM_ARGS = [
     "--no-sandbox",
     "--use-angle=swiftshader",
     "--enable-unsafe-swiftshader",
+    "--disable-frame-rate-limit",
     "--disable-quic",
     "--no-first-run",
     "--disable-background-networking",

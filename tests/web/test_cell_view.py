@@ -156,15 +156,25 @@ def drawn(page: Any) -> dict[str, Any]:
 
 
 def slider_click(page: Any, joint: int, value_deg: float) -> None:
-    """Click joint ``joint``'s slider where its track shows ``value_deg``, as a person would aim it."""
+    """Drag joint ``joint``'s slider from where its thumb stands to where its track shows ``value_deg``, as a
+    person would. A drag, not a click on the track: a joint's whole range spans ~130 px, so a click tens of
+    degrees away from the thumb can land on the thumb itself and change nothing."""
     slider = panel(page).locator(f'input[type="range"][data-joint="{joint}"]')
     expect(slider).to_be_enabled()  # the panel has seen the arm ENABLED and homed
     lo, hi = (float(slider.get_attribute(k) or "nan") for k in ("min", "max"))
+    now = float(slider.input_value())
     box = slider.bounding_box()
     assert box is not None
-    # Chromium's thumb is ~16 px wide: its centre runs from 8 px in to 8 px before the end.
-    x = box["x"] + 8 + (box["width"] - 16) * (value_deg - lo) / (hi - lo)
-    page.mouse.click(x, box["y"] + box["height"] / 2)
+
+    def x_of(deg: float) -> float:
+        # Chromium's thumb is ~16 px wide: its centre runs from 8 px in to 8 px before the end.
+        return float(box["x"] + 8 + (box["width"] - 16) * (deg - lo) / (hi - lo))
+
+    y = box["y"] + box["height"] / 2
+    page.mouse.move(x_of(now), y)
+    page.mouse.down()
+    page.mouse.move(x_of(value_deg), y, steps=8)
+    page.mouse.up()
 
 
 # -- the page's kinematics ----------------------------------------------------------------------------
@@ -267,7 +277,9 @@ def test_a_joint_moved_with_its_slider_is_drawn_where_the_gateway_measures_it(pa
     # The gateway stands where the slider was let go (the target the panel sent), J6 only.
     np.testing.assert_allclose(after["measured_js"], sent["position"], atol=1e-4)
     moved = np.asarray(after["measured_js"]) - np.asarray(before["measured_js"])
-    assert abs(np.degrees(moved[5]) - 40.0) < 8.0, f"J6 moved {np.degrees(moved[5]):.2f} deg, aimed at 40"
+    # Aimed by pixels on a 720 deg track ~130 px long (5.6 deg a pixel): where it lands is the slider's value,
+    # which the panel sent and the gateway reached (above); here only that the drag went the way aimed.
+    assert 15.0 < np.degrees(moved[5]) < 65.0, f"J6 moved {np.degrees(moved[5]):.2f} deg, aimed at 40"
     assert np.all(np.abs(moved[:5]) < 1e-4), moved
     # What the view draws follows the gateway: the joints, and the flange three.js puts them at.
     flange = np.asarray(after["measured_cp"]["flange"]["position"])
