@@ -397,3 +397,35 @@ def _no_estop_left(workbench: System) -> None:
     """Every test starts with the e-stop released (a failed test may have left it pressed)."""
     for switch in ("emergency_stop", "clutch"):
         rest(workbench, "PUT", f"/api/device_sim/switches/{switch}", {"pressed": False})
+
+
+def test_a_data_sets_tip_trajectories_and_its_demonstrations_events_are_drawn(page: Any, workbench: System) -> None:
+    """Thesis fig. 5.7: a recorded knot's tip trajectories as lines, the detected events as spheres. The data
+    set is a generated knot demonstration imported over REST and submitted as a demonstration of the knot task;
+    what the view draws is judged by the data set's streams and the demonstration's events (the service's)."""
+    from services.skill_learning.core.demonstration import knot_tying_demonstration
+    from services.skill_learning.demo_store import demonstration_npz
+
+    with httpx.Client(base_url=workbench.url, timeout=120.0) as api:
+        data = demonstration_npz(knot_tying_demonstration(3), name="knot for the 3-D view")
+        ds = api.post("/api/skill_learning/datasets/import", params={"name": "knot for the 3-D view"}, content=data)
+        assert ds.status_code == 201, ds.text
+        dataset = api.get(f"/api/skill_learning/datasets/{ds.json()['id']}").json()
+        tasks = api.get("/api/skill_learning/tasks", params={"limit": 1000}).json()["data"]
+        knot = next(t for t in tasks if t["builtin"] == "knot")
+        demo = api.post("/api/skill_learning/demonstrations", json={"task_id": knot["id"], "dataset_id": dataset["id"]})
+        assert demo.status_code in (200, 201), demo.text
+        events = api.get(f"/api/skill_learning/demonstrations/{demo.json()['id']}").json()["events"]
+    tip_streams = sorted(s["key"] for s in dataset["streams"] if s["key"].endswith(".measured_cp"))
+    assert tip_streams and events
+    open_cell(page)
+    page.locator(".overlay-controls select").select_option(value=str(dataset["id"]))
+    page.locator('.overlay-controls input[name="demonstration"]').fill(str(demo.json()["id"]))
+    page.locator(".overlay-controls button", has_text="Show").click()
+    # One read per event places its sphere on the tip's path: tens of reads on a loaded machine.
+    expect(page.locator(".overlay-note")).to_contain_text(f"{len(events)} events of demonstration", timeout=60_000)
+    drawn_overlay = page.evaluate(
+        "() => ({lines: window.__aramisCell.overlay.lines.map((l) => l.arm), events: window.__aramisCell.overlay.events})"
+    )
+    assert sorted(f"arm.{a}.measured_cp" for a in drawn_overlay["lines"]) == tip_streams
+    assert [(e["kind"], e["t"]) for e in drawn_overlay["events"]] == [(e["kind"], e["t"]) for e in events]

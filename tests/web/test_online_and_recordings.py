@@ -27,7 +27,7 @@ SL = "/api/skill_learning"
 GW = "/api/robot_gateway"
 HOMING = 60_000  # ms: online control answers once the program's arms stand homed (~10 s at most)
 PIPELINE = 60_000  # ms: the demonstration pipeline on a loaded machine
-SCREENS = REPO / "docs" / "screens"  # as tests/web/conftest.py writes them with ARAMIS_SCREENS=1
+SCREENS = REPO / "docs" / "screens"  # as tests/web/conftest.py writes them with ARAMIS_TEST_SCREENS=1
 
 
 @pytest.fixture(scope="module")
@@ -58,7 +58,7 @@ def _screen(page: Any, tmp_path: Path, name: str) -> None:
     shots = tmp_path / "screens"
     shots.mkdir(exist_ok=True)
     page.screenshot(path=str(shots / f"{name}.png"), full_page=True)
-    if os.environ.get("ARAMIS_SCREENS") == "1":
+    if os.environ.get("ARAMIS_TEST_SCREENS") == "1":
         SCREENS.mkdir(parents=True, exist_ok=True)
         page.screenshot(path=str(SCREENS / f"{name}.png"), full_page=True)
 
