@@ -66,8 +66,9 @@ def test_cell_endpoint_serves_the_configured_cell(client: TestClient) -> None:
 
 def test_static_ui_is_served_from_the_same_origin(client: TestClient) -> None:
     page = client.get("/")
-    assert page.status_code == 200 and "<title>ARAMIS</title>" in page.text
-    assert client.get("/app.js").status_code == 200
+    assert page.status_code == 200 and "<title>ARAMIS workbench</title>" in page.text
+    assert client.get("/js/main.js").status_code == 200
+    assert client.get("/vendor/three/three.module.js").status_code == 200  # vendored: nothing from a CDN
 
 
 def test_websocket_pushes_health(client: TestClient) -> None:

@@ -26,16 +26,11 @@ from tests.web.browser import CHROMIUM
 SCREENS = REPO / "docs" / "screens"
 ALL_SERVICES = {"device_sim", "robot_gateway", "frontend", "skill_learning", "fluid_worker"}
 #: Chromium's flags: no sandbox (the tests run as root in containers), WebGL on the CPU (SwiftShader: the
-#: machines have no GPU; three.js needs WebGL), nothing reached for on the network by itself. Headless
-#: Chromium's own frame pacing with a software compositor gave the 3-D view 14-18 animation frames a second
-#: on an idle 2-core machine whatever the page drew (a page that only clears its canvas got 40-55); without
-#: the frame-rate limit the page's requestAnimationFrame loop runs as fast as the page draws, which is what
-#: the frame-rate test means to measure (decision 0022).
+#: machines have no GPU; three.js needs WebGL), nothing reached for on the network by itself.
 CHROMIUM_ARGS = [
     "--no-sandbox",
     "--use-angle=swiftshader",
     "--enable-unsafe-swiftshader",
-    "--disable-frame-rate-limit",
     "--disable-quic",
     "--no-first-run",
     "--disable-background-networking",
@@ -69,12 +64,35 @@ def chromium() -> Iterator[Any]:
             browser.close()
 
 
+#: For the frame-rate test only (``unpaced_page``): headless Chromium's own frame pacing with a software
+#: compositor gave the 3-D view 14-18 animation frames a second on an idle 2-core machine whatever the page
+#: drew (a page that only clears its canvas got 40-55); without the frame-rate limit the page's
+#: requestAnimationFrame loop runs as fast as the page draws, which is what that test measures (decision
+#: 0022). Not for the other tests: an unpaced 3-D view then takes a core from the system under test.
+UNPACED_ARGS = [*CHROMIUM_ARGS, "--disable-frame-rate-limit"]
+
+
 def _screen_name(request: pytest.FixtureRequest) -> str:
     return re.sub(r"[^A-Za-z0-9_.-]+", "_", request.node.name)
 
 
 @pytest.fixture
 def page(chromium: Any, workbench: System, request: pytest.FixtureRequest, tmp_path: Path) -> Iterator[Any]:
+    yield from _page(chromium, workbench, request, tmp_path)
+
+
+@pytest.fixture
+def unpaced_page(chromium: Any, workbench: System, request: pytest.FixtureRequest, tmp_path: Path) -> Iterator[Any]:
+    """A page of a Chromium without its frame-rate limit (``UNPACED_ARGS``), started for the one test."""
+    assert CHROMIUM is not None
+    browser = chromium.browser_type.launch(executable_path=CHROMIUM, headless=True, args=UNPACED_ARGS)
+    try:
+        yield from _page(browser, workbench, request, tmp_path)
+    finally:
+        browser.close()
+
+
+def _page(chromium: Any, workbench: System, request: pytest.FixtureRequest, tmp_path: Path) -> Iterator[Any]:
     context = chromium.new_context(viewport={"width": 1400, "height": 900}, base_url=workbench.url)
     context.set_default_timeout(20_000)
     pg = context.new_page()

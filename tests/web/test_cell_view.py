@@ -224,7 +224,8 @@ def test_the_pages_forward_kinematics_agrees_with_shared_kinematics(page: Any, w
 # -- the view ----------------------------------------------------------------------------------------------
 
 
-def test_the_cell_renders_and_draws_at_30_frames_a_second(page: Any, workbench: System) -> None:
+def test_the_cell_renders_and_draws_at_30_frames_a_second(unpaced_page: Any, workbench: System) -> None:
+    page = unpaced_page
     open_cell(page)
     # Drawn with WebGL (SwiftShader here): the canvas holds a picture, not one clear colour.
     colours = page.evaluate(
@@ -425,7 +426,7 @@ def test_a_data_sets_tip_trajectories_and_its_demonstrations_events_are_drawn(pa
     # One read per event places its sphere on the tip's path: tens of reads on a loaded machine.
     expect(page.locator(".overlay-note")).to_contain_text(f"{len(events)} events of demonstration", timeout=60_000)
     drawn_overlay = page.evaluate(
-        "() => ({lines: window.__aramisCell.overlay.lines.map((l) => l.arm), events: window.__aramisCell.overlay.events})"
+        "() => { const o = window.__aramisCell.overlay; return {lines: o.lines.map((l) => l.arm), events: o.events}; }"
     )
     assert sorted(f"arm.{a}.measured_cp" for a in drawn_overlay["lines"]) == tip_streams
     assert [(e["kind"], e["t"]) for e in drawn_overlay["events"]] == [(e["kind"], e["t"]) for e in events]

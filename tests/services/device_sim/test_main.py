@@ -20,7 +20,7 @@ def _run_main(monkeypatch: pytest.MonkeyPatch) -> tuple[list[int], list[dict[str
     # the order matters: the priority is set before the server (and every thread of it) starts
     monkeypatch.setattr(sim_main, "yield_cpu", yield_cpu)
     monkeypatch.setattr(sim_main.uvicorn, "run", lambda app, **kwargs: served.append({"nice": list(nice), **kwargs}))
-    monkeypatch.setattr(sim_main, "enter_realtime", lambda priority, *, what: None)
+    monkeypatch.setattr(sim_main, "enter_realtime", lambda priority, *, what, requested=True: None)
     sim_main.main()
     return nice, served
 
