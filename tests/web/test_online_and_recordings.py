@@ -299,6 +299,15 @@ def test_data_sets_are_searched_sorted_and_deleted(page: Any, rest: httpx.Client
     assert rest.get(f"{SL}/datasets/{kept['id']}").status_code == 200
 
 
+def _import_in_page(page: Any, filename: str, data: bytes, name: str) -> None:
+    """Choose ``data`` as the file to import, name the data set and press Import, as a person would."""
+    page.locator("#import-file").set_input_files(
+        {"name": filename, "mimeType": "application/octet-stream", "buffer": data}
+    )
+    page.locator("#import-name").fill(name)
+    page.locator("#import-start").click()
+
+
 def test_a_refused_import_shows_the_services_reason_and_a_good_one_opens(page: Any, rest: httpx.Client) -> None:
     junk = b"this is not an NPZ export"
     refused = rest.post(f"{SL}/datasets/import", params={"name": "junk"}, content=junk)
@@ -306,26 +315,14 @@ def test_a_refused_import_shows_the_services_reason_and_a_good_one_opens(page: A
     page.goto("/#/recordings")
     page.locator("#import-start").click()
     expect(page.locator("#import-error")).to_have_text("file: choose an NPZ export to import")
-    page.locator("#import-file").set_input_files(
-        {"name": "junk.npz", "mimeType": "application/octet-stream", "buffer": junk}
-    )
-    page.locator("#import-name").fill("junk")
-    page.locator("#import-start").click()
+    _import_in_page(page, "junk.npz", junk, "junk")
     expect(page.locator("#import-error")).to_contain_text(refused.json()["message"])
     # a name that is taken: the service's 409, named
     _import(rest, _knot(0), "taken name")
     good = _knot(0)
-    page.locator("#import-file").set_input_files(
-        {"name": "knot.npz", "mimeType": "application/octet-stream", "buffer": good}
-    )
-    page.locator("#import-name").fill("taken name")
-    page.locator("#import-start").click()
+    _import_in_page(page, "knot.npz", good, "taken name")
     expect(page.locator("#import-error")).to_contain_text("A data set named 'taken name' exists already")
-    page.locator("#import-file").set_input_files(
-        {"name": "knot.npz", "mimeType": "application/octet-stream", "buffer": good}
-    )
-    page.locator("#import-name").fill("imported in the page")
-    page.locator("#import-start").click()
+    _import_in_page(page, "knot.npz", good, "imported in the page")
     expect(page.locator("#ds-title")).to_contain_text("imported in the page")
     expect(page.locator("#import-state")).to_contain_text("imported imported in the page")
     listed = rest.get(f"{SL}/datasets", params={"limit": 1000}).json()["data"]
