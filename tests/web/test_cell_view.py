@@ -28,6 +28,7 @@ from shared.cell import CellConfig, arm_kinematics, load_cell
 from shared.kinematics.chain import instrument_pose_from_arm_joints
 from shared.kinematics.robots import link_poses_from_joints
 from tests.system import System
+from tests.waiting import poll
 
 ARM = "arm1"
 #: Frames drawn per second the view must reach (issue 16).
@@ -53,11 +54,7 @@ def switches(system: System) -> dict[str, Any]:
 
 
 def wait_until(what: str, predicate: Callable[[], bool], timeout: float = 30.0) -> None:
-    deadline = time.monotonic() + timeout
-    while not predicate():
-        if time.monotonic() > deadline:
-            raise AssertionError(f"timed out waiting for {what}")
-        time.sleep(0.05)
+    poll(predicate, what, timeout)
 
 
 def at_rest(system: System) -> dict[str, Any]:

@@ -6,12 +6,14 @@ stand-in adapter, the expected forces from the reference functions.
 
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
 
 from services.robot_gateway.adapters.base import ForceReading
 from services.robot_gateway.instrument import FORCE_RISE, InstrumentChannel
 from shared.cell import CellConfig, arm_kinematics, home_postures, load_cell
-from shared.kinematics.chain import flange_pose_from_arm_joints
+from shared.kinematics.chain import ArmKinematics, flange_pose_from_arm_joints
 from shared.kinematics.forces import basis_force_from_gauge, gauge_forces_from_counts
 
 
@@ -24,13 +26,25 @@ class _Amplifier:
         return ForceReading(counts=self.counts, stamps=np.linspace(0.0, 0.002, k), saturated=False)
 
 
-def test_forces_follow_the_reference_chain() -> None:
-    cell = load_cell("aramis")
-    cfg = cell.arm("arm1")
-    kin = arm_kinematics(cell, "arm1")
+def _channel(arm: str, cell: CellConfig | None = None, **kw: Any) -> tuple[InstrumentChannel, ArmKinematics]:
+    """``arm``'s instrument channel at its home posture (the ARAMIS cell unless ``cell``), and its kinematics."""
+    cell = cell or load_cell("aramis")
+    kin = arm_kinematics(cell, arm)
     ch = InstrumentChannel(
-        cfg, kin, cell.can, joints0=home_postures(cell)["arm1"][1], period=0.003, silent_cycles=20, tare_max_force=1.0
+        cell.arm(arm),
+        kin,
+        cell.can,
+        joints0=home_postures(cell)[arm][1],
+        period=0.003,
+        silent_cycles=20,
+        tare_max_force=1.0,
+        **kw,
     )
+    return ch, kin
+
+
+def test_forces_follow_the_reference_chain() -> None:
+    ch, kin = _channel("arm1")
     assert ch.sensor is not None
     rng = np.random.default_rng(2)
     for _ in range(50):
@@ -56,12 +70,7 @@ async def test_the_force_limit_and_after_an_enable_above_it_a_force_that_may_onl
     data = load_cell("aramis").model_dump()
     data["arms"][0]["instrument"]["force_sensor"]["max_force"] = 4.0  # keeps every force below 16-bit counts
     cell = CellConfig.model_validate(data)
-    cfg = cell.arm("arm1")
-    kin = arm_kinematics(cell, "arm1")
-    joints0 = home_postures(cell)["arm1"][1]
-    ch = InstrumentChannel(
-        cfg, kin, cell.can, joints0=joints0, period=0.003, silent_cycles=20, tare_max_force=1.0, simulation_only=True
-    )
+    ch, kin = _channel("arm1", cell, simulation_only=True)
     assert ch.sensor is not None and ch.max_force == 4.0
     gain = ch.sensor.gain[0]
     T_0_F = flange_pose_from_arm_joints(kin, home_postures(cell)["arm1"][0])
@@ -93,12 +102,7 @@ async def test_the_force_limit_and_after_an_enable_above_it_a_force_that_may_onl
 
 def test_forces_and_their_peak_are_numpys_to_the_bit() -> None:
     # the channel computes on Python floats: the same numbers as NumPy's array form of the same formula
-    cell = load_cell("aramis")
-    cfg = cell.arm("arm2")
-    kin = arm_kinematics(cell, "arm2")
-    ch = InstrumentChannel(
-        cfg, kin, cell.can, joints0=home_postures(cell)["arm2"][1], period=0.003, silent_cycles=20, tare_max_force=1.0
-    )
+    ch, kin = _channel("arm2")
     assert ch.sensor is not None
     gain, mount = np.asarray(ch.sensor.gain), ch.sensor.gauge_mount_angle
     rng = np.random.default_rng(3)
