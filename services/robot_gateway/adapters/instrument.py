@@ -125,6 +125,10 @@ class CanInstrumentAdapter(CanAdapter):
         if status.faulted:
             raise DeviceFault(f"{self.name}: drive refused enable: {describe_drive_status(status)}")
         self._sent = None  # the first command after enable goes out whatever it holds
+        # The drive answered ENABLE, so it is not silent: the reads without feedback counted while
+        # the arm stood faulted must not fault it again before the drive's next feedback frame
+        # (4 ms) reaches this side.
+        self._reading.missed = 0
         self._lifecycle = Lifecycle.ACTIVE
 
     def _answers_enable(self, frame: Frame) -> bool:

@@ -189,6 +189,8 @@ class KukaRsiAdapter:
             self._session = False
             raise
         self._fresh = False
+        # the first datagram answered RSI_ON: silence counts from here, not from before the fault
+        self._reading.missed = 0
         self._lifecycle = Lifecycle.ACTIVE
 
     async def deactivate(self) -> None:

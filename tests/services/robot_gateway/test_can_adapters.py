@@ -174,6 +174,26 @@ async def test_instrument_dropped_feedback(instrument: CanInstrumentAdapter, dri
     assert a.read(0, 0).missed <= 1
 
 
+async def test_silence_counted_before_an_enable_does_not_fault_the_enabled_drive(
+    instrument: CanInstrumentAdapter, drives: InstrumentDrives, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """A drive that answers ENABLE is not silent: the arm's silence watchdog starts again from zero.
+
+    The feedback frames go to another node id here (the drive's status frames still arrive), so no
+    fresh feedback can reset the count on its own while the adapter is enabled."""
+    import services.device_sim.drives as sim_drives
+
+    a = instrument
+    feedback = sim_drives.encode_drive_feedback
+    monkeypatch.setattr(sim_drives, "encode_drive_feedback", lambda node, wheels: feedback(node + 1, wheels))
+    await asyncio.sleep(0.02)  # the frames on their way already arrive
+    for _ in range(50):  # reads of a faulted arm: no feedback among them
+        a.read(0, 0)
+    assert a.read(0, 0).missed > 40
+    await a.activate()
+    assert a.read(0, 0).missed == 1
+
+
 async def test_instrument_bus_off(instrument: CanInstrumentAdapter, drives: InstrumentDrives) -> None:
     a = instrument
     await a.activate()
