@@ -103,8 +103,8 @@ services:
       ARAMIS_DATA_DIR: /data
       ARAMIS_FRONTEND_PORT: '8080'
       ARAMIS_FRONTEND_HOST: 0.0.0.0
-      ARAMIS_FRONTEND_UPSTREAMS: '{"device_sim": "http://device_sim:8090", "robot_gateway": "http://device_sim:8082", "skill_learning":
-        "http://skill_learning:8084"}'
+      ARAMIS_FRONTEND_UPSTREAMS: '{"device_sim": "http://device_sim:8090", "planner": "http://planner:8086", "robot_gateway":
+        "http://device_sim:8082", "skill_learning": "http://skill_learning:8084"}'
       ARAMIS_FRONTEND_WEB_DIR: /app/web
     volumes: ['aramis-data:/data']
     depends_on:
@@ -132,6 +132,7 @@ services:
       ARAMIS_DATA_DIR: /data
       ARAMIS_SKILL_LEARNING_PORT: '8084'
       ARAMIS_SKILL_LEARNING_HOST: 0.0.0.0
+      ARAMIS_SKILL_LEARNING_PLANNER_URL: http://planner:8086
     volumes: ['aramis-data:/data']
     depends_on:
       nats:
@@ -142,6 +143,35 @@ services:
         condition: service_started
     healthcheck:
       test: [CMD, python, -m, services.healthcheck, skill_learning]
+      interval: 30s
+      timeout: 10s
+      retries: 3
+      start_period: 60s
+      start_interval: 2s
+    restart: unless-stopped
+  planner:
+    image: aramis:0.1.0
+    build: .
+    command: [python, -m, services.planner]
+    environment:
+      ARAMIS_NATS_URL: nats://nats:4222
+      ARAMIS_DATABASE_URL: postgresql+asyncpg://aramis:aramis@postgres:5432/aramis
+      ARAMIS_CELL: aramis
+      ARAMIS_DATA_DIR: /data
+      ARAMIS_PLANNER_PORT: '8086'
+      ARAMIS_PLANNER_HOST: 0.0.0.0
+      ARAMIS_PLANNER_GATEWAY_URL: http://device_sim:8082
+      ARAMIS_PLANNER_SKILL_LEARNING_URL: http://skill_learning:8084
+    volumes: ['aramis-data:/data']
+    depends_on:
+      nats:
+        condition: service_healthy
+      migrate:
+        condition: service_completed_successfully
+      skill_learning:
+        condition: service_started
+    healthcheck:
+      test: [CMD, python, -m, services.healthcheck, planner]
       interval: 30s
       timeout: 10s
       retries: 3
@@ -161,7 +191,7 @@ services:
     depends_on:
       nats:
         condition: service_healthy
-      skill_learning:
+      planner:
         condition: service_started
     healthcheck:
       test: [CMD, python, -m, services.healthcheck, fluid_worker]

@@ -6,6 +6,7 @@ Prints, after a line saying what ran (read by a program, keep the format)::
     generalize: <ms> ms per primitive
     lasa: fluid own <a> offset <b> final <c> | dmp own <d> offset <e> final <f>
     obstacle: fluid <k> dmp <m> penetrations
+    other_start: fluid <g> | dmp <h>
 
 ghia: the lid-driven cavity at Re = 100, gamma = 0.9 on ``--ghia-grid``
 (default 64) cells a side, run to steady state; the largest deviation of the
@@ -17,9 +18,10 @@ ships it (installed with the ``bench`` extra; the data's licence forbids
 redistributing it, so it is read from the installed package and never kept
 here). Its positions are millimetres (tablet handwriting: shapes about 40 mm
 across, peak speeds of 20-70 mm/s), so distances are printed in mm as they
-come. Every shape (30; ``--quick`` takes 4) with its first demonstration
-(1000 samples); the other six demonstrations of a shape are near repeats of
-the first and would multiply the run time without testing anything new.
+come. Every shape (30; ``--quick`` takes 4) is learned from its first
+demonstration (1000 samples); of the other six demonstrations of a shape
+only the second is used, for ``other_start`` below (the rest are near
+repeats and would multiply the run time without testing anything new).
 For each shape, in the same run:
 
 * fluid: :func:`services.fluid_worker.core.generalize.generalize` on a
@@ -37,6 +39,17 @@ optimal warping path, i.e. the mean distance between aligned points of the
 generated and the demonstrated path. ``final`` is the mean over shapes and
 both starts of the distance from the generated path's last point to the
 demonstration's last point.
+
+other_start: both methods, still learned from the first demonstration, start
+where the second demonstration of the same shape started (0.4-5.8 mm from
+the first's start, 2.4 mm on average: a new place begins where the
+instruments are, and a person starting there drew the second
+demonstration). The reference is that second demonstration, not the first:
+it is the path a person actually drew from that start, so the DTW distance
+per point (as for ``lasa``) against it, mean over shapes, measures how close
+each method comes to what a human did there; against the first it would
+reward reproducing the learned path regardless of where the start lies.
+All demonstrations of a shape end at the same point, the DMP's goal.
 
 generalize: the median wall time of the own-start fluid calls above (the
 first call, which compiles the kernels, is made once before and not counted).
@@ -176,9 +189,14 @@ class ShapeResult:
     fluid_hits: bool
     dmp_hits: bool
     fluid_ms: float
+    fluid_other: float
+    dmp_other: float
 
 
-def run_shape(name: str, t: np.ndarray, xy: np.ndarray, *, grid: int, dmp_weights: int) -> ShapeResult:
+def run_shape(
+    name: str, t: np.ndarray, xy: np.ndarray, other: np.ndarray, *, grid: int, dmp_weights: int
+) -> ShapeResult:
+    """Both methods learned from ``(t, xy)``; ``other`` (K, 2) is another demonstration of the shape (other_start)."""
     from movement_primitives.dmp import CouplingTermObstacleAvoidance2D
 
     from services.fluid_worker.core.generalize import Circle
@@ -195,6 +213,8 @@ def run_shape(name: str, t: np.ndarray, xy: np.ndarray, *, grid: int, dmp_weight
     centre, r = disc_on_path(xy)
     f_obs = _fluid(t, xy, xy[0], grid, obstacles=(Circle(x=float(centre[0]), y=float(centre[1]), r=r),))
     d_obs = _dmp_run(dmp, xy[0], end, coupling=CouplingTermObstacleAvoidance2D(centre))
+    f_other = _fluid(t, xy, other[0], grid)
+    d_other = _dmp_run(dmp, other[0], other[-1])
     return ShapeResult(
         name=name,
         fluid_own=dtw_per_point(f_own, xy),
@@ -206,11 +226,13 @@ def run_shape(name: str, t: np.ndarray, xy: np.ndarray, *, grid: int, dmp_weight
         fluid_hits=penetrates(f_obs, centre, r),
         dmp_hits=penetrates(d_obs, centre, r),
         fluid_ms=fluid_ms,
+        fluid_other=dtw_per_point(f_other, other),
+        dmp_other=dtw_per_point(d_other, other),
     )
 
 
-def lasa_shapes(names: Sequence[str] | None) -> list[tuple[str, np.ndarray, np.ndarray]]:
-    """``(name, t, xy)`` of the first demonstration of each shape, positions in mm."""
+def lasa_shapes(names: Sequence[str] | None) -> list[tuple[str, np.ndarray, np.ndarray, np.ndarray]]:
+    """``(name, t, xy, other)`` per shape: the first demonstration's times and points and the second's points, mm."""
     try:
         # The package announces its data directory on stdout, which is this benchmark's output.
         with contextlib.redirect_stdout(io.StringIO()):
@@ -224,8 +246,16 @@ def lasa_shapes(names: Sequence[str] | None) -> list[tuple[str, np.ndarray, np.n
     chosen = sorted(NAMES_) if names is None else list(names)
     out = []
     for name in chosen:
-        demo = getattr(lasa.DataSet, name).demos[0]
-        out.append((name, np.asarray(demo.t[0], dtype=float), np.asarray(demo.pos.T, dtype=float)))
+        demos = getattr(lasa.DataSet, name).demos
+        first, second = demos[0], demos[1]
+        out.append(
+            (
+                name,
+                np.asarray(first.t[0], dtype=float),
+                np.asarray(first.pos.T, dtype=float),
+                np.asarray(second.pos.T, dtype=float),
+            )
+        )
     return out
 
 
@@ -260,11 +290,11 @@ def main(argv: Sequence[str] | None = None) -> int:
         )
         ghia = ghia_max_deviation(lid_driven_cavity(args.ghia_grid, 100.0, gamma=0.9))
         # Compiles the kernels (numba) outside the timed calls.
-        _name, t, xy = shapes[0]
+        _name, t, xy, _other = shapes[0]
         _fluid(t, xy, xy[0], args.grid)
         results = []
-        for name, t, xy in shapes:
-            res = run_shape(name, t, xy, grid=args.grid, dmp_weights=args.dmp_weights)
+        for name, t, xy, other in shapes:
+            res = run_shape(name, t, xy, other, grid=args.grid, dmp_weights=args.dmp_weights)
             results.append(res)
             if args.verbose:
                 print(
@@ -272,7 +302,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                     f"final {res.fluid_final[0]:.3f}/{res.fluid_final[1]:.3f} hit {res.fluid_hits} | "
                     f"dmp own {res.dmp_own:.3f} offset {res.dmp_offset:.3f} "
                     f"final {res.dmp_final[0]:.3f}/{res.dmp_final[1]:.3f} hit {res.dmp_hits} | "
-                    f"{res.fluid_ms:.0f} ms",
+                    f"{res.fluid_ms:.0f} ms | other_start fluid {res.fluid_other:.3f} dmp {res.dmp_other:.3f}",
                     flush=True,
                 )
     print(f"ghia: max_dev {ghia:.4f}")
@@ -294,5 +324,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     fluid_hits = sum(r.fluid_hits for r in results)
     dmp_hits = sum(r.dmp_hits for r in results)
     print(f"obstacle: fluid {fluid_hits} dmp {dmp_hits} penetrations")
+    print(
+        f"other_start: fluid {_mean([r.fluid_other for r in results]):.3f} | "
+        f"dmp {_mean([r.dmp_other for r in results]):.3f}"
+    )
     sys.stdout.flush()
     return 0

@@ -241,6 +241,49 @@ async def _ready(client: httpx.AsyncClient, homes: dict[str, np.ndarray], until:
             await asyncio.sleep(0.1)
 
 
+async def start_gateway(tmp: Path, sim_url: str, nats_url: str) -> tuple[subprocess.Popen[bytes], str, CellConfig]:
+    """The robot gateway service (``python -m services.robot_gateway``) of the simulated cell at ``sim_url``,
+    on a free port, in a process of its own; its URL and the cell, once its control process answers."""
+    data = _get(f"{sim_url}/cell")
+    assert data is not None
+    cell = CellConfig.model_validate(data)
+    cell_file = tmp / "cell.toml"
+    cell_file.write_bytes(tomli_w.dumps(cell.model_dump(mode="json", exclude_none=True)).encode())
+    port = _free_port()
+    env = {k: v for k, v in os.environ.items() if not k.startswith("ARAMIS_")}
+    env.update(
+        ARAMIS_DATA_DIR=str(tmp / "gateway"),
+        ARAMIS_CELL=str(cell_file),
+        ARAMIS_NATS_URL=nats_url,
+        ARAMIS_ROBOT_GATEWAY_PORT=str(port),
+        ARAMIS_LOG_LEVEL="WARNING",
+    )
+    if "ARAMIS_REALTIME_PRIORITY" in os.environ:
+        env["ARAMIS_REALTIME_PRIORITY"] = os.environ["ARAMIS_REALTIME_PRIORITY"]
+    log = (tmp / "gateway.log").open("wb")
+    gateway = subprocess.Popen(
+        [sys.executable, "-m", "services.robot_gateway"], cwd=REPO, env=env, stdout=log, stderr=log
+    )
+    url = f"http://127.0.0.1:{port}"
+    end = time.monotonic() + 90.0
+    while _get(f"{url}/api/control") is None:
+        if gateway.poll() is not None or time.monotonic() > end:
+            stop_process(gateway)
+            raise SystemExit(f"the gateway did not start:\n{(tmp / 'gateway.log').read_text()}")
+        await asyncio.sleep(0.2)
+    return gateway, url, cell
+
+
+def stop_process(proc: subprocess.Popen[bytes] | None) -> None:
+    """SIGTERM, then SIGKILL after 30 s, for a process this bench started."""
+    if proc is not None and proc.poll() is None:
+        proc.send_signal(signal.SIGTERM)
+        try:
+            proc.wait(timeout=30)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+
+
 async def _run(seconds: float) -> None:
     with tempfile.TemporaryDirectory(prefix="aramis-bench-gateway-") as tmp_name:
         tmp = Path(tmp_name)
@@ -249,32 +292,7 @@ async def _run(seconds: float) -> None:
         nats = EmbeddedNats(store_dir=tmp / "nats", log_dir=tmp / "nats-logs")
         nats.start()
         try:
-            data = _get(f"{sim_url}/cell")
-            assert data is not None
-            cell = CellConfig.model_validate(data)
-            cell_file = tmp / "cell.toml"
-            cell_file.write_bytes(tomli_w.dumps(cell.model_dump(mode="json", exclude_none=True)).encode())
-            port = _free_port()
-            env = {k: v for k, v in os.environ.items() if not k.startswith("ARAMIS_")}
-            env.update(
-                ARAMIS_DATA_DIR=str(tmp / "gateway"),
-                ARAMIS_CELL=str(cell_file),
-                ARAMIS_NATS_URL=nats.url,
-                ARAMIS_ROBOT_GATEWAY_PORT=str(port),
-                ARAMIS_LOG_LEVEL="WARNING",
-            )
-            if "ARAMIS_REALTIME_PRIORITY" in os.environ:
-                env["ARAMIS_REALTIME_PRIORITY"] = os.environ["ARAMIS_REALTIME_PRIORITY"]
-            log = (tmp / "gateway.log").open("wb")
-            gateway = subprocess.Popen(
-                [sys.executable, "-m", "services.robot_gateway"], cwd=REPO, env=env, stdout=log, stderr=log
-            )
-            url = f"http://127.0.0.1:{port}"
-            end = time.monotonic() + 90.0
-            while _get(f"{url}/api/control") is None:
-                if gateway.poll() is not None or time.monotonic() > end:
-                    raise SystemExit(f"the gateway did not start:\n{(tmp / 'gateway.log').read_text()}")
-                await asyncio.sleep(0.2)
+            gateway, url, cell = await start_gateway(tmp, sim_url, nats.url)
             nc = await _connect_client(nats.url, name="bench-gateway", connect_timeout=5)
             estops: list[float] = []
 
@@ -312,12 +330,7 @@ async def _run(seconds: float) -> None:
                     f"did not start, during the windows; the gateway's two processes {gw_cpu:.1f} s since their start"
                 )
         finally:
-            if gateway is not None and gateway.poll() is None:
-                gateway.send_signal(signal.SIGTERM)
-                try:
-                    gateway.wait(timeout=30)
-                except subprocess.TimeoutExpired:
-                    gateway.kill()
+            stop_process(gateway)
             sim.terminate()
             sim.wait(timeout=10)
             nats.stop()

@@ -49,6 +49,12 @@ ROUTE_BODY_LIMITS: Mapping[str, Mapping[str, int]] = {
         # after it is in memory, and the import holds the decompressed arrays besides.
         "/api/datasets/import": 512 * MiB,
     },
+    "robot_gateway": {
+        # A planned trajectory's samples at the control period: 4 arms of 6 joints and 4 instrument joints
+        # for 10 s are ~3 MB of JSON; 64 MiB hold minutes of it, and the route's pydantic model (in the API
+        # process, never the control process) bounds nothing else.
+        "/api/trajectories": 64 * MiB,
+    },
 }
 
 #: Where :func:`install_docs` serves the Swagger UI and ReDoc files (the frontend serves its own copy).

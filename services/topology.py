@@ -73,10 +73,13 @@ SERVICES: tuple[ServiceSpec, ...] = (
     ServiceSpec("robot_gateway", "services.robot_gateway", port=8082, ready="/api/arms", network_of="device_sim"),
     ServiceSpec("frontend", "services.frontend", port=8080, ready="/api/health", proxied=False),
     ServiceSpec("skill_learning", "services.skill_learning", port=8084, ready="/api/recording", database=True),
+    ServiceSpec("planner", "services.planner", port=8086, ready="/api/trajectories", database=True),
     ServiceSpec("fluid_worker", "services.fluid_worker"),
 )
 
 FRONTEND = "frontend"
+PLANNER = "planner"
+SKILL_LEARNING = "skill_learning"
 
 
 def service(name: str, services: tuple[ServiceSpec, ...] = SERVICES) -> ServiceSpec:
@@ -164,6 +167,20 @@ def service_env(
             env[spec.host_var] = bind
     if spec.name == FRONTEND:
         env["ARAMIS_FRONTEND_UPSTREAMS"] = json.dumps(upstreams(placement, services), sort_keys=True)
+    if spec.name == PLANNER:
+        # the planner drives the arms through the gateway and reads recorded data sets from skill learning
+        for target, var in (
+            ("robot_gateway", "ARAMIS_PLANNER_GATEWAY_URL"),
+            ("skill_learning", "ARAMIS_PLANNER_SKILL_LEARNING_URL"),
+        ):
+            url = placement.url(service(target, services)) if any(s.name == target for s in services) else None
+            if url is not None:
+                env[var] = url
+    if spec.name == SKILL_LEARNING:
+        # skills are checked and executed by the planner
+        planner = placement.url(service(PLANNER, services)) if any(s.name == PLANNER for s in services) else None
+        # empty without a planner in the system: no skills, rather than another system's planner on its port
+        env["ARAMIS_SKILL_LEARNING_PLANNER_URL"] = planner or ""
     return env
 
 

@@ -57,6 +57,11 @@ from shared.kinematics.trocar import InstrumentGeometry
 
 CELLS_DIR = Path(__file__).parent / "cells"
 
+#: An arm without ``max_joint_jerk`` gets ``max_joint_acceleration / DEFAULT_JERK_TIME`` (1/s³): its acceleration
+#: builds up in 50 ms, which keeps the point-to-point moves within 2 % of the acceleration-limited duration on
+#: average (services.robot_gateway.core.p2p has the numbers).
+DEFAULT_JERK_TIME = 0.05
+
 
 def _finite(values: list[float]) -> list[float]:
     for i, v in enumerate(values):
@@ -279,7 +284,7 @@ class PortConfig(_Model):
     axis pass from the port point, which depends on the port (its trocar, its place
     in the body wall), and one instrument passes each port. The robot gateway keeps
     the shaft axis of an inserted instrument within it on every setpoint
-    (:mod:`services.robot_gateway.core.port`).
+    (:mod:`shared.safety.port`).
     """
 
     name: Name
@@ -341,7 +346,7 @@ class ArmConfig(_Model):
     """One manipulator: robot model, mount, limits, controller, instrument and port."""
 
     _angle_fields: ClassVar[frozenset[str]] = frozenset(
-        {"joint_limits", "max_joint_velocity", "max_joint_acceleration", "home"}
+        {"joint_limits", "max_joint_velocity", "max_joint_acceleration", "max_joint_jerk", "home"}
     )
 
     name: Name
@@ -351,6 +356,11 @@ class ArmConfig(_Model):
     joint_limits: list[Interval] | None = Field(default=None, description="(6, 2) rad; default: the model's")
     max_joint_velocity: Vec6 = Field(description="rad/s per joint")
     max_joint_acceleration: Vec6 = Field(description="rad/s^2 per joint")
+    max_joint_jerk: Vec6 | None = Field(
+        default=None,
+        description="rad/s^3 per joint, the point-to-point moves' jerk limit (services.robot_gateway.core.p2p); "
+        "default: max_joint_acceleration / 0.05 s",
+    )
     home: Vec6 | None = Field(default=None, description="joint angles of the home posture, rad")
     default_branch: BranchConfig | None = None
     controller: ControllerConfig
@@ -376,10 +386,10 @@ class ArmConfig(_Model):
             _ordered(f"J{i + 1}", pair)
         return v
 
-    @field_validator("max_joint_velocity", "max_joint_acceleration")
+    @field_validator("max_joint_velocity", "max_joint_acceleration", "max_joint_jerk")
     @classmethod
-    def _positive(cls, v: list[float]) -> list[float]:
-        if any(x <= 0 for x in v):
+    def _positive(cls, v: list[float] | None) -> list[float] | None:
+        if v is not None and any(x <= 0 for x in v):
             raise ValueError("every entry must be positive")
         return v
 
@@ -387,6 +397,13 @@ class ArmConfig(_Model):
     def _instrument_role(self) -> Self:
         if self.instrument is not None and self.port is None:
             raise ValueError("an arm with an instrument needs the port it passes")
+        return self
+
+    @model_validator(mode="after")
+    def _default_jerk(self) -> Self:
+        # filled in, so that the configuration as loaded (``aramis cell show``) names the limit in force
+        if self.max_joint_jerk is None:
+            object.__setattr__(self, "max_joint_jerk", [a / DEFAULT_JERK_TIME for a in self.max_joint_acceleration])
         return self
 
     @cached_property

@@ -25,6 +25,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+import httpx
 import tomli_w
 
 from services.topology import SERVICES
@@ -180,3 +181,33 @@ def running_system(data_dir: Path, *, services: set[str], deadline: float = DEAD
             proc.kill()
             proc.wait()
             raise
+
+
+def arm(api: httpx.Client, name: str) -> dict[str, Any]:
+    """The gateway's state of arm ``name``, through the frontend."""
+    state: dict[str, Any] = api.get(f"/api/robot_gateway/arms/{name}").json()
+    return state
+
+
+def ready(api: httpx.Client, arms: tuple[str, ...], timeout: float = 60.0) -> None:
+    """``arms`` ENABLED, homed and at rest, through the frontend; a fault left by a test is reset first."""
+    from tests.waiting import poll
+
+    def settled() -> bool:
+        ok = True
+        for name in arms:
+            a = arm(api, name)
+            if a["state"] == "FAULT":
+                api.post(f"/api/robot_gateway/arms/{name}/reset")
+                ok = False
+            elif a["state"] == "DISABLED":
+                api.post(f"/api/robot_gateway/arms/{name}/enable")
+                ok = False
+            elif a["state"] == "ENABLED" and not a["is_homed"] and not a["is_busy"]:
+                api.post(f"/api/robot_gateway/arms/{name}/home")
+                ok = False
+            elif not (a["state"] == "ENABLED" and a["is_homed"] and not a["is_busy"] and a["source"] == "hold"):
+                ok = False
+        return ok
+
+    poll(settled, f"{', '.join(arms)} enabled, homed and at rest", timeout=timeout, interval=0.2)

@@ -75,7 +75,8 @@ async def cell_config(cell: CellDep) -> dict[str, Any]:
 
 @router.get("/devices")
 async def devices(cell: CellDep) -> dict[str, Any]:
-    data = [{"name": name, **dev.status()} for name, dev in cell.devices().items()]
+    # the name the routes take last: a device's own status names it as its peers know it ("arm1")
+    data = [{**dev.status(), "name": name} for name, dev in cell.devices().items()]
     return {"data": data, "count": len(data)}
 
 

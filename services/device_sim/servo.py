@@ -281,7 +281,8 @@ class JointServo:
         # The compiled step's new positions and velocities (rows), kept until every joint is within its limits:
         # one array, not two, since each array argument costs the call some 0.1 us of unboxing.
         self._scratch = np.empty((4, self.n))
-        self.limits = np.ascontiguousarray(self.limits)
+        # a copy: a read-only view (a frozen config's array) would be another signature, compiled in a cycle
+        self.limits = np.array(self.limits, order="C")
         _compile()
 
     def reset(self, q: FloatArray | None = None) -> None:

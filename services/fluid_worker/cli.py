@@ -166,10 +166,10 @@ def build_request(args: argparse.Namespace) -> GeneralizeRequest:
 
 
 async def _over_bus(request: GeneralizeRequest, timeout: float) -> dict[str, Any]:
-    from services.fluid_worker.client import request_generalize
     from shared.bus import open_bus
     from shared.config import ServiceSettings
     from shared.errors import ConfigError, StateConflict
+    from shared.fluid_client import request_generalize
     from shared.running import read_running
 
     settings = ServiceSettings()

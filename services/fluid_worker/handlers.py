@@ -17,7 +17,7 @@ request that does not validate, or that the core rejects
 (:class:`shared.errors.InvalidInput`), gets an ``invalid_input`` error whose
 ``field`` names the value at fault (``xy.3.1``, ``start``, ``settings.re``);
 any other failure of the solver is an ``error`` reply too. Nothing a request
-contains ends the worker. :mod:`services.fluid_worker.client` is the
+contains ends the worker. :mod:`shared.fluid_client` is the
 requester's side.
 
 Choices made here:

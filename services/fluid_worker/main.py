@@ -2,7 +2,7 @@
 
 ``python -m services.fluid_worker`` runs one worker of the queue group until
 SIGTERM or SIGINT. The worker has no HTTP API: it is reached through NATS
-only (:mod:`services.fluid_worker.client`), and any number of instances may
+only (:mod:`shared.fluid_client`), and any number of instances may
 run side by side, on one machine or several.
 """
 

@@ -13,6 +13,13 @@ instrument point V in frame ``"0"`` (:mod:`services.robot_gateway.commands`);
 are declared before the generic ``/arms/{arm}/{command}`` route, which would
 otherwise answer them.
 
+``/trajectories`` plays a planned multi-arm trajectory (the key-frame planner's samples at the control
+period, :mod:`services.robot_gateway.trajectory`): the body is validated here (its shape against the
+cell: known arms, the same number of samples, finite numbers of the right lengths, instrument samples only
+for an arm that carries one), every check before anything moves runs in the control process.
+``GET .../record`` answers its arrays as JSON without a response model (a 10 s run of four arms is ~15 000
+rows: validating them costs the API process a second for nothing).
+
 ``/ws/state`` pushes the whole gateway state at ``robot_gateway_ws_rate``
 messages per second: enough for a browser, far below the control rate. The
 full-rate stream is on NATS. A client disconnecting only ends its push loop;
@@ -25,14 +32,17 @@ import asyncio
 from enum import StrEnum
 from typing import Annotated, Any
 
+import numpy as np
 from fastapi import APIRouter, Depends, Request, WebSocket, WebSocketDisconnect
+from fastapi.responses import JSONResponse
 from pydantic import BaseModel, ConfigDict, Field
 
 from services.robot_gateway.client import ControlClient
 from services.robot_gateway.commands import CartesianCommand, JawCommand, TareCommand
 from services.robot_gateway.online import OnlineControl, OnlinePublic, OnlineStart, OnlineStop
-from services.robot_gateway.status import ArmStatus, GatewayStatus, SwitchesStatus
-from shared.schemas.numbers import JsonFloat
+from services.robot_gateway.status import ArmStatus, GatewayStatus, SwitchesStatus, TrajectoryStatus
+from shared.errors import InvalidInput, NotFound
+from shared.schemas.numbers import JsonFiniteFloat, JsonFloat
 
 router = APIRouter(prefix="/api", tags=["robot gateway"])
 ws_router = APIRouter()
@@ -121,6 +131,80 @@ class TimingPublic(BaseModel):
     setpoint_latency_p99: float | None
     setpoint_latency_max: float | None
     setpoints: int = Field(description="accepted servo_jp targets in the window")
+
+
+class TrajectoryArm(BaseModel):
+    """One arm's part of a trajectory: a sample per control period."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    q: list[list[JsonFiniteFloat]] = Field(
+        min_length=2, description="N samples of the robot joints, rad; the first is where the arm stands"
+    )
+    instrument: list[list[JsonFiniteFloat]] | None = Field(
+        default=None,
+        description="N samples of the instrument joints (roll, wrist, yaw, jaw), rad; null: the instrument holds",
+    )
+
+
+class TrajectoryBody(BaseModel):
+    """A planned trajectory of one or more arms on a common clock (sample k at k * period)."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    label: str = Field(default="", max_length=200, description="free text, shown in the status")
+    period: JsonFiniteFloat = Field(description="time between two samples: the gateway's control period, s")
+    arms: dict[str, TrajectoryArm] = Field(min_length=1, description="arm name -> its samples")
+
+
+class TrajectoryList(BaseModel):
+    data: list[TrajectoryStatus] = Field(description="newest first")
+    count: int
+
+
+def _shaped(control: ControlClient, body: TrajectoryBody) -> dict[str, tuple[Any, Any]]:
+    """The body's arrays after the checks of its shape against the cell (422 / 404 naming the field)."""
+    if abs(body.period - control.settings.robot_gateway_period) > 1e-12:
+        raise InvalidInput(
+            f"period = {body.period!r} s is not the gateway's control period "
+            f"{control.settings.robot_gateway_period!r} s",
+            field="period",
+        )
+    cell = {arm.name: arm for arm in control.cell.arms}
+    samples: int | None = None
+    out: dict[str, tuple[Any, Any]] = {}
+    for name, part in body.arms.items():
+        arm = cell.get(name)
+        if arm is None:
+            raise NotFound(f"no arm {name!r} (arms: {', '.join(cell)})", field=f"arms.{name}")
+        n = len(arm.robot.joint_limits)
+        if samples is None:
+            samples = len(part.q)
+        elif len(part.q) != samples:
+            raise InvalidInput(
+                f"{name}: {len(part.q)} samples, where the other arms have {samples}", field=f"arms.{name}.q"
+            )
+        for k, row in enumerate(part.q):
+            if len(row) != n:
+                raise InvalidInput(f"{name}: sample {k} has {len(row)} joints, not {n}", field=f"arms.{name}.q.{k}")
+        inst = None
+        if part.instrument is not None:
+            if arm.instrument is None or arm.port is None:
+                raise InvalidInput(f"{name} carries no instrument", field=f"arms.{name}.instrument")
+            if len(part.instrument) != samples:
+                raise InvalidInput(
+                    f"{name}: {len(part.instrument)} instrument samples, not {samples}",
+                    field=f"arms.{name}.instrument",
+                )
+            for k, row in enumerate(part.instrument):
+                if len(row) != 4:
+                    raise InvalidInput(
+                        f"{name}: instrument sample {k} has {len(row)} joints, not 4",
+                        field=f"arms.{name}.instrument.{k}",
+                    )
+            inst = np.array(part.instrument, dtype=np.float64)
+        out[name] = (np.array(part.q, dtype=np.float64), inst)
+    return out
 
 
 @router.get("/arms", response_model=ArmList, summary="State of every arm")
@@ -216,6 +300,64 @@ async def stop_all(control: ControlDep) -> ArmList:
     status: GatewayStatus = await control.call("", "stop_all", "stop requested through the API")
     control.keep(status)
     return ArmList(data=status.arms, count=len(status.arms))
+
+
+@router.post(
+    "/trajectories",
+    response_model=TrajectoryStatus,
+    status_code=201,
+    summary="Play a planned multi-arm trajectory at the control period",
+    description="Every sample is checked first (state, the first sample where the arm stands, the setpoint "
+    "guard from rest to rest, the instrument, the port, the whole-cell collision check at every sample): 409 "
+    "for an arm's state, 422 naming the arm, the sample index, its time and the check; nothing moves then. "
+    "Then every arm starts at once.",
+)
+async def start_trajectory(body: TrajectoryBody, control: ControlDep) -> TrajectoryStatus:
+    arms = _shaped(control, body)
+    status: TrajectoryStatus = await control.call("", "trajectory_start", body.label, body.period, arms)
+    return status
+
+
+@router.get("/trajectories", response_model=TrajectoryList, summary="The newest trajectories, newest first")
+async def list_trajectories(control: ControlDep) -> TrajectoryList:
+    data: list[TrajectoryStatus] = await control.call("", "trajectory_list")
+    return TrajectoryList(data=data, count=len(data))
+
+
+@router.get("/trajectories/{tid}", response_model=TrajectoryStatus, summary="One trajectory's state")
+async def get_trajectory(tid: str, control: ControlDep) -> TrajectoryStatus:
+    status: TrajectoryStatus = await control.call("", "trajectory_get", tid)
+    return status
+
+
+@router.get(
+    "/trajectories/{tid}/record",
+    summary="What a trajectory played so far: per arm and tick the trajectory time, the setpoint, the measured "
+    "joints and the instrument joint setpoints",
+)
+async def trajectory_record(tid: str, control: ControlDep) -> JSONResponse:
+    record: dict[str, Any] = await control.call("", "trajectory_record", tid)
+    arms = {
+        name: {key: None if value is None else value.tolist() for key, value in arm.items()}
+        for name, arm in record["arms"].items()
+    }
+    return JSONResponse({"id": record["id"], "period": record["period"], "arms": arms})
+
+
+class TrajectoryCommand(StrEnum):
+    pause = "pause"
+    resume = "resume"
+    abort = "abort"
+
+
+@router.post(
+    "/trajectories/{tid}/{command}",
+    response_model=TrajectoryStatus,
+    summary="pause (brake along the path), resume (ramp back up along it), abort (brake along it, stopped)",
+)
+async def trajectory_command(tid: str, command: TrajectoryCommand, control: ControlDep) -> TrajectoryStatus:
+    status: TrajectoryStatus = await control.call("", f"trajectory_{command.value}", tid)
+    return status
 
 
 @router.get("/online", response_model=OnlinePublic, summary="Whether online control runs, and its recording")

@@ -5,7 +5,7 @@ every 3 ms (thesis 3.1.2, 3.5). Here the thread is an asyncio task per arm,
 :meth:`ArmRuntime.run`, ticking on absolute deadlines of ``time.monotonic()``
 (the adapters' clock). Each tick reads the newest controller feedback from the adapter, takes
 the next setpoint from the current *source*, passes it through the
-:class:`~services.robot_gateway.core.checks.SetpointGuard` (finite, joint
+:class:`~shared.safety.checks.SetpointGuard` (finite, joint
 limits, per-cycle velocity and acceleration) and, when collision checking is
 on, the whole-cell collision check, and writes it.
 
@@ -49,7 +49,7 @@ Choices the thesis leaves open, and why:
   servo_cp the instrument joints become the target of the wheels (see
   :mod:`services.robot_gateway.instrument`). move_cp (and home) moves them
   in step with the arm: a JointMove of the four instrument joints (limits
-  from the wheel velocity, ``INSTRUMENT_RAMP`` to reach it) and the arm's
+  from the wheel velocity, :data:`shared.safety.instrument.INSTRUMENT_RAMP` to reach it) and the arm's
   JointMove stretched to at least its duration (``min_duration``), sampled
   at the same time every tick, so the tip goes where both take it together.
   A stop or pause stops the instrument too; resume continues both. A pose the chain cannot take is
@@ -89,9 +89,22 @@ Choices the thesis leaves open, and why:
   starts with the next setpoint (see :mod:`services.robot_gateway.instrument`
   for the limit after an enable).
 * **Poses every 2nd tick, forces every tick** (:mod:`services.robot_gateway.outputs`).
-* **move_jp starts from rest.** The core's JointMove starts at zero velocity,
-  so a move_jp while the setpoint still moves is refused (409); ``hold``
-  first. Before the move starts, its target and its path sampled every
+* **move_jp from any state.** A move_jp (home, resume, move_cp's move_jp
+  way) is a :class:`~services.robot_gateway.core.p2p.RuckigMove`: time-optimal
+  and jerk-limited (the arm's ``max_joint_jerk``), from the position, velocity
+  and acceleration the arm has when it starts. At rest it starts at once, as
+  the JointMove did. While a move_jp or home, a stop without a fault or a
+  stream moves the arm, it is planned from the state :meth:`Motion.ahead
+  <services.robot_gateway.sources.Motion.ahead>` predicts ``TAKE_OVER_TICKS``
+  writes ahead (the running motion's future is known: a profile's samples,
+  the stream's filter towards its newest target, which takes no new target
+  meanwhile: a servo_jp then is 409), checked, and handed to the tick, which
+  switches only if that write wrote exactly the predicted state; if the write
+  has passed (the checks took longer), it is planned again further ahead, up
+  to ``TAKE_OVER_TRIES`` times, then 409. A refused move leaves the running
+  motion as it is; a stop or a stream that comes first is 409 for the move.
+  A move about the port (a PortPath, or its stop) is not taken over (409, as
+  before), nor a stop for a fault. Before the move starts, its target and its path sampled every
   ~20 ms are checked against the other arms' current setpoints. That check
   runs on the event loop in chunks of about a millisecond with a yield after
   each, so the ticks of every arm keep their deadlines (a worker thread would
@@ -101,6 +114,14 @@ Choices the thesis leaves open, and why:
   where the arm stopped to the suspended move's target, with the same checks
   as move_jp, then continues it. A stream is not resumed: its client sends
   again.
+* **A planned trajectory** (:mod:`services.robot_gateway.trajectory`) is the
+  source ``trajectory``: its samples go through the same guard, collision and
+  port checks every tick. While the arm plays one, every motion command is 409
+  naming it (:meth:`ArmRuntime._motion_refusal`); ``pause`` pauses the run,
+  ``hold`` / ``stop`` abort it and a stop for a fault fails it, all braking
+  along the path on the run's clock; a refused setpoint stops this arm with a
+  StopProfile and fails the run, and so does a FAULT. The run's state is the
+  run's: the arm stays ENABLED and busy while it plays.
 * **Faults.** While ENABLED or PAUSED a reading that reports FAULT,
   DISCONNECTED or NOT_ACTIVE, or ``silent_cycles`` reads in a row without a
   fresh reply, faults the arm: it stops writing at once (the controller then
@@ -110,8 +131,8 @@ Choices the thesis leaves open, and why:
 * **The setpoint of a DISABLED or FAULT arm is its measured position**, so the
   collision checks of the other arms see where it stands, and ``enable``
   starts holding exactly there.
-* **The port** (thesis 3.3.4; :mod:`services.robot_gateway.core.port`). An arm
-  with an instrument has a :class:`~services.robot_gateway.core.port.PortGuard`.
+* **The port** (thesis 3.3.4; :mod:`shared.safety.port`). An arm
+  with an instrument has a :class:`~shared.safety.port.PortGuard`.
   Every step a STREAM or MOVE source is about to write is judged on the whole
   joint-space segment from the previous setpoint (code ``port``); a stream's
   step also by where the controlled stop after it would end. A step that fails
@@ -145,14 +166,14 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from services.robot_gateway.adapters.base import Lifecycle, RobotInterface, Status
-from services.robot_gateway.core.checks import Rejection, SetpointGuard
 from services.robot_gateway.core.motion import JointMove
-from services.robot_gateway.core.port import PortGuard
+from services.robot_gateway.core.p2p import RuckigMove
 from services.robot_gateway.core.port_path import PortPath, port_path_steps
 from services.robot_gateway.core.states import ArmStateMachine
+from services.robot_gateway.core.trajectory import PlayedRun, TrajectoryPlayer
 from services.robot_gateway.instrument import InstrumentChannel
 from services.robot_gateway.outputs import ArmOutputs, CellLink, arm_poses
-from services.robot_gateway.sources import AT_REST, Motion, Source
+from services.robot_gateway.sources import AT_REST, Ahead, Handover, Motion, Source
 from services.robot_gateway.status import (
     ArmCounters,
     ArmStatus,
@@ -163,19 +184,23 @@ from services.robot_gateway.status import (
 )
 from services.robot_gateway.timing import TickTiming
 from shared.cell import ArmConfig
-from shared.errors import AramisError, DeviceFault, HardwareError, InvalidInput, StateConflict
+from shared.errors import AramisError, DeviceFault, HardwareError, InvalidInput, JointLimitViolation, StateConflict
 from shared.kinematics.transforms import FloatArray
+from shared.safety.checks import Rejection, SetpointGuard
+from shared.safety.instrument import instrument_speed_limits
+from shared.safety.port import PortGuard
 from shared.schemas.state import OperatingState
 
 log = logging.getLogger("aramis.gateway.arm")
 
 #: Spacing of the path samples a move_jp is collision checked at, s.
 PATH_CHECK_SPACING = 0.02
+#: A move from a moving arm is first planned from the state this many writes ahead (30 ms: the checks of a
+#: move take a few ms), and further ahead on each of up to ``TAKE_OVER_TRIES`` tries when the write has passed.
+TAKE_OVER_TICKS = 10
+TAKE_OVER_TRIES = 4
 #: Samples of a move's path judged against the port between two yields to the control ticks (~1 ms).
 PORT_CHECK_CHUNK = 64
-#: The instrument joints of a move reach their speed in this time (s): the drives accelerate their
-#: wheels at up to ~500 rad/s² (small DC servos, thesis 2.6), 6 rad/s in 20 ms is 300 rad/s².
-INSTRUMENT_RAMP = 0.02
 
 #: How long an enable waits for the force amplifier's first values, s (it sends 1220 a second once configured).
 AMPLIFIER_WAIT = 0.5
@@ -243,11 +268,8 @@ class ArmRuntime:
         self.channel = channel
         self.port: PortGuard | None = None if channel is None else PortGuard(channel.kin, config.port or "port")
         if channel is not None:
-            # instrument joint limits that keep every wheel within its velocity: the finger wheels
-            # turn at yaw +- jaw/2 (services.robot_gateway.adapters.base.wheels_from_instrument_joints)
-            w = channel.config.max_wheel_velocity
-            self._inst_v = np.array([w, w, 0.5 * w, w])
-            self._inst_a = self._inst_v / INSTRUMENT_RAMP
+            # instrument joint limits that keep every wheel within its velocity (the planner's too)
+            self._inst_v, self._inst_a = instrument_speed_limits(channel.config)
         n = self.guard.n
         self.motion = Motion(n, self.v_max, self.a_max, self.period, self.stream_timeout)
         self.timing = TickTiming(self.period)
@@ -268,6 +290,8 @@ class ArmRuntime:
         self._task: asyncio.Task[None] | None = None
         self._command_lock = asyncio.Lock()
         self._accepted_at: float | None = None  # when the stream's newest target was accepted (monotonic)
+        self.trajectory: PlayedRun | None = None  # the run this arm plays (its source is its player)
+        self._played: tuple[PlayedRun, float] | None = None  # this tick's sample of it, to record
 
     # -- state ---------------------------------------------------------------------------
 
@@ -330,6 +354,7 @@ class ArmRuntime:
             measured_cp=self._measured_cp(),
             measured_cf=self._measured_cf(),
             port=self._port_status(),
+            trajectory=None if self.trajectory is None else self.trajectory.id,
         )
 
     def _port_status(self) -> PortStatus | None:
@@ -454,6 +479,10 @@ class ArmRuntime:
             self._track_measured()
             if ch is not None and ch.drive_active:
                 ch.step(now)  # feed the drives' watchdog with the held setpoint
+        if self._played is not None:
+            run, t = self._played
+            self._played = None
+            run.add(self.name, t, self.q_set, self.measured, None if ch is None else ch.joints_set)
         if ch is not None:
             forces = self.outputs.poses_and_forces(self.timing.ticks, now, stamp, self.measured)
             if self.sm.state in _WRITING and self._fault_after_stop is None:
@@ -462,7 +491,7 @@ class ArmRuntime:
                     log.error("%s: %s: controlled stop, then FAULT", self.name, why)
                     self.stop(fault=why)
                     ch.hold()
-        self.outputs.joints(stamp, self.q_set, self.measured)
+        self.outputs.joints(stamp, self.q_set, self.measured, self.timing.ticks)
         self.outputs.state(self.sm)
 
     def _feedback_fault(self, status: Status, missed: int, alarm: str | None) -> str | None:
@@ -485,8 +514,9 @@ class ArmRuntime:
 
     def _step(self, now: float) -> None:
         motion = self.motion
+        player = motion.player if motion.source is Source.TRAJECTORY else None
         q_next, done = self._next(now)
-        judged = motion.source in (Source.STREAM, Source.MOVE)
+        judged = motion.source in (Source.STREAM, Source.MOVE, Source.TRAJECTORY)
         rejection = self.guard.check(q_next, self.q_set, self.v_set)
         collided = False
         if rejection is None and judged and self.link.collision_enabled:
@@ -495,12 +525,17 @@ class ArmRuntime:
                 if rejection is not None:
                     collided = True
                     self._reject(rejection, publish=True)
+                    if player is not None:
+                        # this arm stops where it is; the run's other arms brake along their paths
+                        self._controlled_stop(f"setpoint refused (collision): {rejection.reason}")
                     self.link.stop_all(f"{self.name}: {rejection.reason}")
         if rejection is None and self.port is not None and judged:
             rejection = self._port_step(self.port, q_next)
         if rejection is not None and not collided:
             self._reject(rejection, publish=True)
-            self._controlled_stop()
+            self._controlled_stop(f"setpoint refused ({rejection.code}): {rejection.reason}")
+        if rejection is None and player is not None and self.trajectory is not None:
+            self._played = (self.trajectory, player.t)
         if rejection is not None:
             q_next, done = self._next(now)
             if self.guard.check(q_next, self.q_set, self.v_set) is not None:
@@ -532,6 +567,7 @@ class ArmRuntime:
         return rejection
 
     def _finish_source(self) -> None:
+        player = self.motion.player if self.motion.source is Source.TRAJECTORY else None
         ended = self.motion.finish()
         if ended.instrument is not None and self.channel is not None:
             # ends together with the arm unless a jaw command moved it during the checks: then the rest
@@ -541,27 +577,74 @@ class ArmRuntime:
             if ended.homing:
                 self.sm.set_homed(True)
             self.sm.set_busy(False)
+        elif ended.source is Source.TRAJECTORY:
+            # at its last sample, or at rest after the run's clock braked for an abort or a failure
+            self.sm.set_busy(False)
+            self._leave_trajectory(finished=player is not None and player.finished)
+            if self._fault_after_stop is not None:
+                self._fault(self._fault_after_stop)
         elif ended.source is Source.STOP and self._fault_after_stop is not None:
             self._fault(self._fault_after_stop)
 
-    def _controlled_stop(self) -> None:
-        """Replace the source by a stop from the current setpoint and velocity (a hold when at rest)."""
+    def _controlled_stop(self, why: str | None = None) -> None:
+        """Replace the source by a stop from the current setpoint and velocity (a hold when at rest).
+
+        A trajectory's source stopped this way (a refused setpoint, ``why``) fails its run.
+        """
         ended = self.motion.stop(self.q_set, self.v_set)
-        if ended.source is Source.MOVE:
+        if ended.source in (Source.MOVE, Source.TRAJECTORY):
             if self.sm.state is OperatingState.ENABLED:
                 self.sm.set_busy(False)
             if ended.had_instrument and self.channel is not None:
                 self.channel.hold()  # the instrument stops with the arm (its drives brake in ~10 ms)
+        if ended.source is Source.TRAJECTORY:
+            if self.channel is not None:
+                self.channel.hold()
+            self._leave_trajectory(finished=False, why=why or "stopped under control")
 
-    def stop(self, *, fault: str | None = None) -> None:
+    def _leave_trajectory(self, *, finished: bool, why: str | None = None) -> None:
+        """This arm no longer plays its run (at its end, at rest after a brake, or for ``why``)."""
+        run, self.trajectory = self.trajectory, None
+        if run is not None:
+            run.left(self.name, finished=finished, why=why)
+
+    def start_trajectory(self, run: PlayedRun, player: TrajectoryPlayer) -> None:
+        """Play ``player`` of ``run`` from the next tick (checked by the caller: :mod:`.trajectory`)."""
+        self.trajectory = run
+        self.motion.start_trajectory(player)
+        self.sm.set_busy(True)
+
+    @property
+    def command_lock(self) -> asyncio.Lock:
+        """Held by a command while it checks and starts a motion (a trajectory's start holds every arm's)."""
+        return self._command_lock
+
+    def motion_refusal(self) -> Rejection | None:
+        """Why a motion command may not start now (None if it may)."""
+        return self._motion_refusal()
+
+    def stop(self, *, fault: str | None = None, why: str | None = None) -> None:
         """Controlled stop of whatever runs; with ``fault``, the arm goes to FAULT once it stands still.
 
-        A DISABLED or FAULT arm writes nothing and is left as it is.
+        A DISABLED or FAULT arm writes nothing and is left as it is. A trajectory the arm plays brakes along
+        its path: a stop for a fault or for a reason (``why``: a collision, a stop of every arm) fails its
+        run, a plain stop (``hold``) aborts it.
         """
         if self.motion.suspended is not None:
             self.motion.suspended = None
             self.sm.set_busy(False)
         if self.sm.state not in _WRITING:
+            return
+        run = self.trajectory
+        if run is not None and self.motion.source is Source.TRAJECTORY:
+            # along the path: the run's clock brakes every arm of it
+            if fault is not None:
+                self._fault_after_stop = fault
+                run.fail(self.name, f"stopped for {fault}")
+            elif why is not None:
+                run.fail(self.name, f"stopped: {why}")
+            else:
+                run.abort(f"{self.name}: held")
             return
         if fault is not None:
             self._fault_after_stop = fault
@@ -586,6 +669,13 @@ class ArmRuntime:
         refusal = self.sm.motion_refusal()
         if refusal is not None:
             return refusal
+        if self.trajectory is not None:
+            tid = self.trajectory.id
+            return Rejection(
+                "state",
+                f"arm {self.name} plays trajectory {tid}; pause, resume or abort it at /api/trajectories/{tid}",
+                field="state",
+            )
         if self._fault_after_stop is not None:
             return Rejection(
                 "state",
@@ -610,6 +700,10 @@ class ArmRuntime:
         self.sm.to_fault(reason)
         self._fault_after_stop = None
         self.motion.clear()
+        self._played = None
+        if self.trajectory is not None:
+            self.sm.set_busy(False)
+            self._leave_trajectory(finished=False, why=f"FAULT: {reason}")
         self._track_measured()
         drives_on = self.channel is not None and self.channel.drive_active
         leave = self.adapter.lifecycle is Lifecycle.ACTIVE or drives_on
@@ -699,7 +793,15 @@ class ArmRuntime:
                 await self.channel.deactivate()
 
     async def pause(self) -> None:
-        """ENABLED -> PAUSED: controlled stop; a running move is suspended (``is_busy`` stays)."""
+        """ENABLED -> PAUSED: controlled stop; a running move is suspended (``is_busy`` stays).
+
+        An arm that plays a trajectory pauses the whole run instead (it stays ENABLED and busy).
+        """
+        run = self.trajectory
+        if run is not None and self.motion.source is Source.TRAJECTORY:
+            if run.state == "running" and not run.stopping:
+                run.pause()
+            return
         async with self._command_lock:
             self.sm.pause()
             suspended = self.motion.suspend()
@@ -722,7 +824,7 @@ class ArmRuntime:
                 return
             await self._wait_idle()
             path: PortPath | None = None
-            move: JointMove | None = None
+            move: RuckigMove | None = None
             if suspended.pose is not None and self.port is not None and self.channel is not None:
                 jaw = suspended.jaw if suspended.jaw is not None else float(self.channel.target[3])
                 path = await self._plan_about_port(self.port, self.channel, suspended.pose, jaw)
@@ -751,14 +853,10 @@ class ArmRuntime:
                 assert refusal is not None
                 raise refusal_error(refusal)
             target = self.home_target if self.home_target is not None else self.measured.copy()
-            await self._refuse_if_moving()
             rejection = self.guard.check_static(target)
             if rejection is not None:
                 raise refusal_error(rejection)
-            move = await self._plan_move(target, self.home_instrument)
-            if self.sm.state is not OperatingState.ENABLED:
-                raise StateConflict(f"arm {self.name}: the state changed during the check", field="state")
-            self._start_move(move, target, homing=True, instrument=self.home_instrument)
+            await self._move_to(target, self.home_instrument, homing=True)
 
     async def reset(self) -> None:
         """Clear the controller's alarm and the latched FAULT (-> DISABLED); never moves."""
@@ -787,6 +885,11 @@ class ArmRuntime:
         instrument : (4,) roll, wrist, yaw, jaw the instrument heads for with it (servo_cp), rad
         """
         self._require_motion_allowed()
+        if self.motion.planning:
+            raise StateConflict(
+                f"arm {self.name}: a move is being planned from the stream's motion; stream again once it runs",
+                field="state",
+            )
         rejection = self.guard.check_stream(q, self.q_set, self.stream_timeout)
         if rejection is None and self.link.collision_enabled:
             rejection = self.link.collides(self.name, np.asarray(q, dtype=np.float64))
@@ -840,7 +943,8 @@ class ArmRuntime:
         ch.target[3] = target
 
     async def move_jp(self, q: ArrayLike, *, instrument: FloatArray | None = None) -> None:
-        """Move to the joint target ``q`` (JointMove from rest); ``is_busy`` until it arrives.
+        """Move to the joint target ``q`` from whatever state the arm is in (module docstring, "move_jp from any
+        state"); ``is_busy`` until it arrives.
 
         instrument : (4,) roll, wrist, yaw, jaw the instrument moves to in the same time (move_cp), rad
         """
@@ -850,12 +954,74 @@ class ArmRuntime:
             if rejection is not None:
                 self._reject(rejection)
                 raise refusal_error(rejection)
-            await self._refuse_if_moving()
             target = np.array(q, dtype=np.float64)
             inst = None if instrument is None else np.array(instrument, dtype=np.float64)
-            move = await self._plan_move(target, inst)
-            self._require_motion_allowed()
-            self._start_move(move, target, homing=False, instrument=inst)
+            await self._move_to(target, inst, homing=False)
+
+    async def _move_to(self, target: FloatArray, instrument: FloatArray | None, *, homing: bool) -> None:
+        """Plan, check and start the move to ``target``: at once from rest, else as a take-over of the running
+        motion at a write fixed in advance (module docstring); 409 if none of the tries met its write."""
+
+        def allowed() -> None:  # still, after the checks (home needs ENABLED, not homed)
+            if not homing:
+                self._require_motion_allowed()
+            elif self.sm.state is not OperatingState.ENABLED:
+                raise StateConflict(f"arm {self.name}: the state changed during the check", field="state")
+            elif self._fault_after_stop is not None or self.link.estop_pressed:
+                refusal = self._motion_refusal()
+                assert refusal is not None
+                raise refusal_error(refusal)
+
+        if not await self._refuse_if_moving(take_over=True):
+            move = await self._plan_move(target, instrument)
+            allowed()
+            self._start_move(move, target, homing=homing, instrument=instrument)
+            return
+        k = TAKE_OVER_TICKS
+        self.motion.planning = True
+        try:
+            for _ in range(TAKE_OVER_TRIES):
+                allowed()
+                began = time.monotonic()
+                ahead = self.motion.ahead(k, self.q_set, self.v_set, began)
+                for _ in range(4 * k):  # the running motion ends (or the stream may go stale) first: wait it out
+                    if ahead is not None:
+                        break
+                    await asyncio.sleep(self.period)
+                    allowed()
+                    if not self.moving:
+                        move = await self._plan_move(target, instrument)
+                        allowed()
+                        self._start_move(move, target, homing=homing, instrument=instrument)
+                        return
+                    began = time.monotonic()
+                    ahead = self.motion.ahead(k, self.q_set, self.v_set, began)
+                if ahead is None:
+                    continue
+                move = await self._plan_move(target, instrument, start=ahead)
+                allowed()
+                outcome = await self._start_move(move, target, homing=homing, instrument=instrument, ahead=ahead)
+                if outcome == "started":
+                    return
+                if outcome == "cancelled":
+                    raise StateConflict(
+                        f"arm {self.name}: another command changed the motion while the move was planned", field="state"
+                    )
+                took = time.monotonic() - began
+                k = max(2 * k, int(np.ceil(2.0 * took / self.period)) + 2)
+                log.info(
+                    "%s: the move missed its take-over (%.1f ms of checks); planning %d writes ahead",
+                    self.name,
+                    1e3 * took,
+                    k,
+                )
+        finally:
+            self.motion.planning = False
+        raise StateConflict(
+            f"arm {self.name}: the move could not be planned ahead of the running motion in {TAKE_OVER_TRIES} tries; "
+            "try again or hold first",
+            field="state",
+        )
 
     async def _plan_about_port(self, port: PortGuard, ch: InstrumentChannel, T_0_V: FloatArray, jaw: float) -> PortPath:
         """The move about the port from the current setpoint to ``T_0_V``, planned between the ticks (it yields
@@ -900,17 +1066,21 @@ class ArmRuntime:
         self.motion.start_move(path, path.q1, homing=homing, instrument_move=path.instrument, pose=pose, jaw=jaw)
         self.sm.set_busy(True)
 
-    async def _refuse_if_moving(self) -> None:
-        """StateConflict while a move or a stop runs or a stream moves the arm; waits out a last step."""
+    async def _refuse_if_moving(self, *, take_over: bool = False) -> bool:
+        """Whether the arm moves (waiting out a last step); StateConflict while a move or a stop runs or a stream
+        moves the arm, unless ``take_over`` and a move_jp can take over from it (module docstring: not from a
+        move about the port or its stop)."""
         for _ in range(10):
             if self.motion.moving_source:
                 break
             if not np.any(np.abs(self.v_set) > AT_REST):
-                return
+                return False
             if self.motion.source is Source.STREAM:
                 break
             # A profile's last step leaves a velocity that the next hold tick zeroes.
             await asyncio.sleep(self.period)
+        if take_over and not isinstance(self.motion.profile, PortPath):
+            return True
         raise StateConflict(
             f"arm {self.name}: a motion is running ({self.motion.source.value}); hold first", field="state"
         )
@@ -921,15 +1091,34 @@ class ArmRuntime:
             return None
         return JointMove(self.channel.joints_set, instrument, self._inst_v, self._inst_a, min_duration=min_duration)
 
-    async def _plan_move(self, target: FloatArray, instrument: FloatArray | None = None) -> JointMove:
-        """The move from the current setpoint to ``target``, its target and path collision checked.
+    async def _plan_move(
+        self, target: FloatArray, instrument: FloatArray | None = None, *, start: Ahead | None = None
+    ) -> RuckigMove:
+        """The move from the current setpoint at rest (or from the predicted state ``start``) to ``target``, its
+        target and path collision checked and its path judged against the port.
 
         With ``instrument`` the move lasts at least as long as the instrument's to it, so both end together.
         """
-        q0 = self.q_set.copy()
+        q0 = self.q_set.copy() if start is None else start.q
         inst_move = self._instrument_move(instrument)
         stretch = 0.0 if inst_move is None else inst_move.duration
-        move = JointMove(q0, target, self.v_max, self.a_max, min_duration=stretch)
+        assert self.config.max_joint_jerk is not None  # the cell fills in its default
+        try:
+            move = RuckigMove(
+                q0,
+                target,
+                self.v_max,
+                self.a_max,
+                np.asarray(self.config.max_joint_jerk, dtype=np.float64),
+                v0=None if start is None else start.v,
+                a0=None if start is None else start.a,
+                min_duration=stretch,
+                limits=self.guard.limits,
+            )
+        except JointLimitViolation as exc:
+            refused = Rejection("joint_limit", exc.message, field="position", joint=exc.details.get("joint"))
+            self._reject(refused)
+            raise refusal_error(refused) from exc
         if self.link.collision_enabled:
             rejection = self.link.collides(self.name, target)
             if rejection is None:
@@ -944,11 +1133,12 @@ class ArmRuntime:
             if rejection is not None:
                 self._reject(rejection)
                 raise refusal_error(rejection)
-        if not np.array_equal(q0, self.q_set) or self.moving:
+        # a take-over is judged by the tick, which switches only at the predicted state
+        if start is None and (not np.array_equal(q0, self.q_set) or self.moving):
             raise StateConflict(f"arm {self.name}: the arm moved during the check; try again", field="state")
         return move
 
-    async def _port_path(self, port: PortGuard, move: JointMove) -> Rejection | None:
+    async def _port_path(self, port: PortGuard, move: JointMove | RuckigMove) -> Rejection | None:
         """The port's judgement of ``move`` on the grid the ticks will write it on (module docstring).
 
         The tick advances a move's clock by ``t += period`` and writes ``sample(min(t, duration))``
@@ -977,12 +1167,33 @@ class ArmRuntime:
         return None
 
     def _start_move(
-        self, move: JointMove, target: FloatArray, *, homing: bool, instrument: FloatArray | None = None
-    ) -> None:
-        # from where the instrument is now (a jaw command may have moved it during the checks)
-        inst_move = self._instrument_move(instrument, move.duration)
-        self.motion.start_move(move, target, homing=homing, instrument_move=inst_move)
-        self.sm.set_busy(True)
+        self,
+        move: RuckigMove,
+        target: FloatArray,
+        *,
+        homing: bool,
+        instrument: FloatArray | None = None,
+        ahead: Ahead | None = None,
+    ) -> asyncio.Future[str]:
+        """Start ``move`` now, or with ``ahead`` hand it to the tick that takes over right after ``ahead.after``;
+        the future's outcome is that of the :class:`~services.robot_gateway.sources.Handover`."""
+
+        def started() -> JointMove | None:
+            self.sm.set_busy(True)
+            # from where the instrument is now (a jaw command may have moved it during the checks)
+            return self._instrument_move(instrument, move.duration)
+
+        outcome: asyncio.Future[str] = asyncio.get_running_loop().create_future()
+        if ahead is None:
+            self.motion.start_move(move, target, homing=homing, instrument_move=started())
+            outcome.set_result("started")
+            return outcome
+        self.motion.handover = Handover(move, target, homing, ahead, started, outcome)
+        # the tick answers within the writes to ``after``; a margin for late ticks, then it is dropped
+        wait = (ahead.after - self.motion.written + 20) * self.period + 0.5
+        handle = asyncio.get_running_loop().call_later(wait, self.motion.drop_handover, "missed")
+        outcome.add_done_callback(lambda _: handle.cancel())
+        return outcome
 
     async def _wait_idle(self) -> None:
         """Until the source is HOLD (the stop ended), or the arm left the writing states."""

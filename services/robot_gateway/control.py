@@ -83,6 +83,20 @@ ARM_COMMANDS = frozenset(
 )
 
 
+#: The gateway's commands of planned trajectories (:mod:`services.robot_gateway.trajectory`).
+TRAJECTORY_COMMANDS = frozenset(
+    {
+        "trajectory_start",
+        "trajectory_list",
+        "trajectory_get",
+        "trajectory_record",
+        "trajectory_pause",
+        "trajectory_resume",
+        "trajectory_abort",
+    }
+)
+
+
 def error_reply(exc: AramisError) -> dict[str, Any]:
     """What the API process needs to answer ``exc`` as this process's gateway raised it."""
     return {
@@ -215,10 +229,29 @@ class ControlServer:
             for rt in gw.arms.values():
                 rt.timing.reset()
             return None
+        if method in TRAJECTORY_COMMANDS:
+            return await self._trajectory(method, args)
         if method == "shutdown":
             self.request_stop()
             return None
         raise AramisError(f"no gateway command {method!r}")
+
+    async def _trajectory(self, method: str, args: tuple[Any, ...]) -> Any:
+        book = self.gateway.trajectories
+        if method == "trajectory_start":
+            return await book.start(*args)
+        if method == "trajectory_list":
+            return book.list()
+        (run_id,) = args
+        if method == "trajectory_get":
+            return book.get(run_id).status()
+        if method == "trajectory_record":
+            return book.get(run_id).record()
+        if method == "trajectory_pause":
+            return book.pause(run_id)
+        if method == "trajectory_resume":
+            return book.resume(run_id)
+        return book.abort(run_id)
 
     # -- control -> API -------------------------------------------------------------------
 

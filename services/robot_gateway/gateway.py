@@ -84,15 +84,16 @@ from services.robot_gateway.adapters.simulation import SimulationOnlyRobot
 from services.robot_gateway.adapters.switches import CanSwitchAdapter
 from services.robot_gateway.arm import ArmRuntime, SetpointRejected
 from services.robot_gateway.commands import StreamCommandModel, StreamHold, StreamServoCp, StreamServoJp
-from services.robot_gateway.core.checks import Rejection
 from services.robot_gateway.instrument import InstrumentChannel
 from services.robot_gateway.settings import GatewaySettings
 from services.robot_gateway.status import GatewayStatus, SwitchesStatus
+from services.robot_gateway.trajectory import Trajectories
 from shared.cell import ArmConfig, CellConfig, arm_kinematics, home_postures
 from shared.collision.checker import CellChecker
 from shared.collision.models import CellCollisionModel
 from shared.errors import AramisError, HardwareError, InvalidInput, NotFound, StateConflict
 from shared.kinematics.transforms import FloatArray
+from shared.safety.checks import Rejection
 from shared.schemas.samples import SwitchSample
 from shared.schemas.state import ArmState, CommandRejection
 from shared.wire.can_frames import SWITCH_NAMES
@@ -195,6 +196,7 @@ class Gateway:
         self._tasks: list[asyncio.Task[None]] = []
         self.dropped = 0  # samples the outbox lost while nobody took them
         self.states: dict[str, ArmState] = {}
+        self.trajectories = Trajectories(self)  # planned multi-arm trajectories (services.robot_gateway.trajectory)
 
     def _robot_adapter(self, arm: ArmConfig, home: FloatArray | None) -> RobotInterface:
         protocol = arm.controller.protocol
@@ -286,7 +288,7 @@ class Gateway:
         log.warning("stopping all arms: %s", reason)
         self.last_stop = reason
         for rt in self.arms.values():
-            rt.stop(fault=reason if fault else None)
+            rt.stop(fault=reason if fault else None, why=reason)
 
     def _emit(self, kind: str, args: tuple[Any, ...]) -> None:
         if len(self._outbox) == OUTBOX_SIZE:
@@ -294,9 +296,15 @@ class Gateway:
         self._outbox.append((kind, args))
 
     def emit_joints(
-        self, arm: str, stamp: float, setpoint: FloatArray, measured: FloatArray, instrument: FloatArray | None = None
+        self,
+        arm: str,
+        stamp: float,
+        setpoint: FloatArray,
+        measured: FloatArray,
+        instrument: FloatArray | None = None,
+        tick: int | None = None,
     ) -> None:
-        self._emit("js", (arm, stamp, setpoint, measured, instrument))
+        self._emit("js", (arm, stamp, setpoint, measured, instrument, tick))
 
     def emit_pose(self, arm: str, stamp: float, T_0_V: FloatArray, T_0_F: FloatArray) -> None:
         self._emit("cp", (arm, stamp, T_0_V, T_0_F))

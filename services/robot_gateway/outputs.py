@@ -27,10 +27,10 @@ import time
 from collections.abc import Sequence
 from typing import Protocol
 
-from services.robot_gateway.core.checks import Rejection
 from services.robot_gateway.core.states import ArmStateMachine
 from services.robot_gateway.instrument import InstrumentChannel
 from shared.kinematics.transforms import FloatArray
+from shared.safety.checks import Rejection
 from shared.schemas.geometry import Pose
 from shared.schemas.state import ArmState, CommandRejection
 
@@ -60,7 +60,13 @@ class CellLink(Protocol):
     def stop_all(self, reason: str, *, fault: bool = False) -> None: ...
 
     def emit_joints(
-        self, arm: str, stamp: float, setpoint: FloatArray, measured: FloatArray, instrument: FloatArray | None = None
+        self,
+        arm: str,
+        stamp: float,
+        setpoint: FloatArray,
+        measured: FloatArray,
+        instrument: FloatArray | None = None,
+        tick: int | None = None,
     ) -> None: ...
 
     def emit_pose(self, arm: str, stamp: float, T_0_V: FloatArray, T_0_F: FloatArray) -> None: ...
@@ -101,12 +107,9 @@ class ArmOutputs:
         self.link.emit_forces(self.name, forces[0] + (stamp - time.monotonic()), forces[1])
         return True
 
-    def joints(self, stamp: float, setpoint: FloatArray, measured: FloatArray) -> None:
+    def joints(self, stamp: float, setpoint: FloatArray, measured: FloatArray, tick: int | None = None) -> None:
         ch = self.channel
-        if ch is not None:
-            self.link.emit_joints(self.name, stamp, setpoint, measured, ch.measured)
-        else:
-            self.link.emit_joints(self.name, stamp, setpoint, measured)
+        self.link.emit_joints(self.name, stamp, setpoint, measured, None if ch is None else ch.measured, tick)
 
     def state(self, sm: ArmStateMachine) -> None:
         """Hand out the CRTK state if it changed since the last one handed out."""

@@ -51,9 +51,9 @@ def _list(x: FloatArray | list[Any]) -> list[Any]:
 
 
 def _joints(
-    arm: str, stamp: float, setpoint: Values, measured: Values, instrument: Values | None
+    arm: str, stamp: float, setpoint: Values, measured: Values, instrument: Values | None, tick: int | None = None
 ) -> tuple[str, BaseModel]:
-    sample = ArmJointSample(arm=arm, stamp=stamp, setpoint=_list(setpoint), measured=_list(measured))
+    sample = ArmJointSample(arm=arm, stamp=stamp, setpoint=_list(setpoint), measured=_list(measured), tick=tick)
     if instrument is not None:
         sample.instrument = _list(instrument[:3])
         sample.jaw = float(instrument[3])

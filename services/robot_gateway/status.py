@@ -24,7 +24,7 @@ from shared.schemas.geometry import Pose
 
 
 class RejectionStatus(BaseModel):
-    """The newest setpoint or command an arm refused (:class:`~services.robot_gateway.core.checks.Rejection`)."""
+    """The newest setpoint or command an arm refused (:class:`~shared.safety.checks.Rejection`)."""
 
     code: str = Field(description="joint_limit, velocity, acceleration, collision, port, state, ...")
     reason: str
@@ -81,7 +81,7 @@ class ArmStatus(BaseModel):
     is_homed: bool
     is_busy: bool
     fault: str | None = Field(description="why the arm is in FAULT, latched until reset")
-    source: str = Field(description="where the setpoint comes from: hold, stream, move or stop")
+    source: str = Field(description="where the setpoint comes from: hold, stream, move, trajectory or stop")
     joint_names: list[str]
     measured_js: list[float] = Field(description="joint positions the controller reported, rad")
     setpoint_js: list[float] = Field(description="joint setpoint of the newest cycle, rad")
@@ -94,6 +94,22 @@ class ArmStatus(BaseModel):
     measured_cp: MeasuredCp | None = None
     measured_cf: MeasuredCf | None = None
     port: PortStatus | None = Field(default=None, description="the port constraint; null without an instrument")
+    trajectory: str | None = Field(default=None, description="id of the trajectory the arm plays; null otherwise")
+
+
+class TrajectoryStatus(BaseModel):
+    """A planned multi-arm trajectory the gateway plays (:mod:`services.robot_gateway.trajectory`)."""
+
+    id: str = Field(description="t1, t2, ... in the order they started")
+    label: str = Field(description="the client's text")
+    state: str = Field(description="running, paused, done, stopped or failed")
+    t: float = Field(description="where the run is along the trajectory (its clock), s")
+    duration: float = Field(description="the trajectory's planned duration, s")
+    period: float = Field(description="time between two samples: the control period, s")
+    arms: list[str]
+    reason: str | None = Field(description="why it stopped or failed, naming the arm")
+    started: float = Field(description="Unix time it started")
+    ended: float | None = Field(description="Unix time every arm of it stood still at its end; null before")
 
 
 class SwitchesStatus(BaseModel):

@@ -11,10 +11,20 @@ import uvicorn
 from fastapi import FastAPI
 
 from services.http import install_http
-from services.skill_learning import api, demonstrations_api, handlers, task_repository, tasks_api
+from services.skill_learning import (
+    api,
+    demonstrations_api,
+    handlers,
+    skill_switch,
+    skills_api,
+    task_repository,
+    tasks_api,
+)
 from services.skill_learning.recorder import Recorder
 from services.skill_learning.settings import SkillLearningSettings
+from services.skill_learning.skills import PlannerClient, SkillService
 from shared.bus import open_bus
+from shared.cell import load_cell
 from shared.db import create_engine, session_factory
 from shared.health import publish_heartbeats
 from shared.store.migrate import aupgrade
@@ -54,6 +64,13 @@ def create_app(settings: SkillLearningSettings | None = None) -> FastAPI:
                 )
                 await recorder.setup()
                 app.state.recorder = recorder
+                planner = PlannerClient(cfg.skill_learning_planner_url) if cfg.skill_learning_planner_url else None
+                if planner is not None:
+                    app.state.skills = SkillService(
+                        bus, planner, load_cell(cfg.cell), fluid_timeout=cfg.skill_learning_fluid_timeout
+                    )
+                    app.state.skill_switch = skill_switch.SkillSwitch(app.state.skills, sessions)
+                    await app.state.skill_switch.subscribe(bus)
                 await handlers.subscribe(bus, recorder)
                 # The service counts as started only once the server routes its requests
                 # (nats-py's flush may return before the subscriptions reach it; see shared.bus).
@@ -84,6 +101,9 @@ def create_app(settings: SkillLearningSettings | None = None) -> FastAPI:
                             # Already reported through the heartbeat status; shut down anyway.
                             log.exception("%s ended with an error", task.get_name())
                     await recorder.close()
+                    if planner is not None:
+                        await app.state.skill_switch.close()
+                        await planner.close()
         finally:
             await engine.dispose()
 
@@ -92,6 +112,8 @@ def create_app(settings: SkillLearningSettings | None = None) -> FastAPI:
     app.include_router(api.router)
     app.include_router(tasks_api.router)
     app.include_router(demonstrations_api.router)
+    app.include_router(skill_switch.router)  # before skills_api: /api/skills/armed is not a skill's id
+    app.include_router(skills_api.router)
     return app
 
 

@@ -25,3 +25,10 @@ class SkillLearningSettings(ServiceSettings):
     )
     skill_learning_commit_max: int = Field(default=50_000, ge=1, description="messages that force a commit")
     skill_learning_ack_wait: float = Field(default=60.0, gt=0, description="s before JetStream redelivers")
+    skill_learning_planner_url: str | None = Field(
+        default="http://127.0.0.1:8086",
+        description="the planner's REST API, which checks and executes skills (the launcher sets it); null: no skills",
+    )
+    skill_learning_fluid_timeout: float = Field(
+        default=60.0, gt=0, description="s a 2-D primitive may take at the fluid workers, the queue's wait included"
+    )

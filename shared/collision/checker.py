@@ -19,6 +19,12 @@ AABBs, then the pair's box AABBs) and the separating-axis test
   its own self pairs), which is what an arm's new setpoint can change; the
   pairs among the other arms were tested when their setpoints were. ``arm=None``
   tests every pair, like the reference.
+* **The broad phase skips whole runs of pairs.** The pairs are sorted by their
+  two arms and their first part, so that an arm pair whose AABBs are apart,
+  and a part whose box is apart from the other arm's AABB, skip all their pairs
+  at once (``arm_next``, ``part_next``: the index after each pair's run); a
+  planner's trajectory of four arms tested 546 pairs per posture one by one,
+  three quarters of its check.
 * **Same decisions as the reference.** The formulas run in the same order
   without ``fastmath``; only ``cos``/``sin`` may differ from NumPy's in the last
   bit, which moves a pair's separation by at most the rounding bound of
@@ -110,6 +116,40 @@ def _frames_into(
     f[3, 2] = p_2 + l_k * z2 + w_k * xw2
 
 
+def _apart_py(alo: FloatArray, ahi: FloatArray, blo: FloatArray, bhi: FloatArray) -> bool:
+    """Whether two AABBs (their lower and upper corners) are apart along some axis (touching is not apart)."""
+    for r in range(3):
+        if not (alo[r] <= bhi[r] and blo[r] <= ahi[r]):
+            return True
+    return False
+
+
+_apart: Any = njit(_apart_py)
+
+
+def _runs(i: IntArray, j: IntArray, part_arm: IntArray) -> tuple[IntArray, IntArray, IntArray, IntArray]:
+    """The pairs ``(i, j)`` sorted by their arms and first part, and per pair the index after its arm pair's run
+    (``arm_next``) and after its run of the same first part against the same other arm (``part_next``)."""
+    ai, aj = part_arm[i], part_arm[j]
+    order = np.lexsort((j, i, aj, ai))
+    i, j, ai, aj = i[order], j[order], ai[order], aj[order]
+    n = i.shape[0]
+
+    def next_after(*keys: IntArray) -> IntArray:
+        new = np.ones(n, dtype=bool)
+        if n:
+            new[1:] = np.any([k[1:] != k[:-1] for k in keys], axis=0)
+        ends = np.append(np.flatnonzero(new)[1:], n)
+        return np.ascontiguousarray(ends[np.cumsum(new) - 1], dtype=np.intp)
+
+    return (
+        np.ascontiguousarray(i, dtype=np.intp),
+        np.ascontiguousarray(j, dtype=np.intp),
+        next_after(ai, aj),
+        next_after(ai, aj, i),
+    )
+
+
 def _cell_hits_py(
     q: FloatArray,
     inst: FloatArray,
@@ -131,6 +171,8 @@ def _cell_hits_py(
     pad: float,
     pair_i: IntArray,
     pair_j: IntArray,
+    arm_next: IntArray,
+    part_next: IntArray,
     frames: FloatArray,
     centre: FloatArray,
     lo: FloatArray,
@@ -142,9 +184,9 @@ def _cell_hits_py(
     T: FloatArray,
     out: IntArray,
 ) -> int:
-    """Indices of the colliding pairs among ``pair_i``, ``pair_j`` into ``out``; returns how many, or -1 if
-    ``q`` (A, 6) or ``inst`` (A, 2: roll and wrist, of an arm without an instrument ignored) holds a value
-    that is not finite."""
+    """Indices of the colliding pairs among ``pair_i``, ``pair_j`` (sorted and indexed by :func:`_runs`) into
+    ``out``; returns how many, or -1 if ``q`` (A, 6) or ``inst`` (A, 2: roll and wrist, of an arm without an
+    instrument ignored) holds a value that is not finite."""
     A = q.shape[0]
     for k in range(A):
         for i in range(q.shape[1]):
@@ -174,17 +216,23 @@ def _cell_hits_py(
             alo[k, r] = min(alo[k, r], c - e)
             ahi[k, r] = max(ahi[k, r], c + e)
     count = 0
-    for n in range(pair_i.shape[0]):
+    n = 0
+    N = pair_i.shape[0]
+    while n < N:
         i, j = pair_i[n], pair_j[n]
         ki, kj = part_arm[i], part_arm[j]
-        apart = False
-        for r in range(3):
-            # broad phase (thesis 3.2): the arms' AABBs, then the boxes' own
-            if not (alo[ki, r] <= ahi[kj, r] and alo[kj, r] <= ahi[ki, r]):
-                apart = True
-            elif not (lo[i, r] <= hi[j, r] and lo[j, r] <= hi[i, r]):
-                apart = True
-        if apart:
+        # broad phase (thesis 3.2): the arms' AABBs, the box of i against arm kj's AABB, then the boxes' own;
+        # the first of a run decides for its whole run
+        if ki != kj and (n == 0 or arm_next[n - 1] != arm_next[n]):
+            if _apart(alo[ki], ahi[ki], alo[kj], ahi[kj]):
+                n = arm_next[n]
+                continue
+        if ki != kj and (n == 0 or part_next[n - 1] != part_next[n]):
+            if _apart(lo[i], hi[i], alo[kj], ahi[kj]):
+                n = part_next[n]
+                continue
+        n += 1
+        if _apart(lo[i], hi[i], lo[j], hi[j]):
             continue
         if _numba._sat(
             frames[ki, part_frame[i], :3],
@@ -197,7 +245,7 @@ def _cell_hits_py(
             aR,
             T,
         ):
-            out[count] = n
+            out[count] = n - 1
             count += 1
     return count
 
@@ -206,6 +254,60 @@ _NOT_FINITE = "q or instrument contains NaN or infinite values"
 
 _frames: Any = njit(_frames_into)
 _cell_hits: Any = njit(_cell_hits_py)
+
+
+def _first_hit_kernel(  # the first posture s with judge[s] that _cell_hits finds a pair in; -1; -2 - s: not finite
+    Q: FloatArray,
+    I: FloatArray,
+    judge: BoolArray,
+    instrumented: BoolArray,
+    a: FloatArray,
+    d: FloatArray,
+    ca: FloatArray,
+    sa: FloatArray,
+    sign: FloatArray,
+    offset: FloatArray,
+    R0: FloatArray,
+    p0: FloatArray,
+    shaft: FloatArray,
+    wlen: FloatArray,
+    part_arm: IntArray,
+    part_frame: IntArray,
+    local_c: FloatArray,
+    half: FloatArray,
+    pad: float,
+    pair_i: IntArray,
+    pair_j: IntArray,
+    arm_next: IntArray,
+    part_next: IntArray,
+    frames: FloatArray,
+    centre: FloatArray,
+    lo: FloatArray,
+    hi: FloatArray,
+    alo: FloatArray,
+    ahi: FloatArray,
+    R: FloatArray,
+    aR: FloatArray,
+    T: FloatArray,
+    out: IntArray,
+) -> int:
+    # every argument named: numba compiles fixed signatures, not *args
+    for s in range(Q.shape[0]):
+        if not judge[s]:
+            continue
+        n = _cell_hits(
+            Q[s], I[s], instrumented, a, d, ca, sa, sign, offset, R0, p0, shaft, wlen, part_arm, part_frame,
+            local_c, half, pad, pair_i, pair_j, arm_next, part_next, frames, centre, lo, hi, alo, ahi, R, aR, T,
+            out,
+        )  # fmt: skip
+        if n < 0:
+            return -2 - s
+        if n > 0:
+            return s
+    return -1
+
+
+_first_hit: Any = njit(_first_hit_kernel)
 
 
 class CellChecker:
@@ -243,11 +345,12 @@ class CellChecker:
         )
         self.names = parts.names
         A, P = len(model.arms), len(parts.names)
-        every = (np.ascontiguousarray(pairs.i), np.ascontiguousarray(pairs.j))
-        self._pairs: list[tuple[IntArray, IntArray]] = []
+        part_arm = self._parts[0]
+        every = _runs(np.asarray(pairs.i), np.asarray(pairs.j), part_arm)
+        self._pairs: list[tuple[IntArray, IntArray, IntArray, IntArray]] = []
         for k in range(A):
             mine = (pairs.arm_i == k) | (pairs.arm_j == k)
-            self._pairs.append((np.ascontiguousarray(pairs.i[mine]), np.ascontiguousarray(pairs.j[mine])))
+            self._pairs.append(_runs(np.asarray(pairs.i[mine]), np.asarray(pairs.j[mine]), part_arm))
         self._every = every
         self._scratch = (
             np.zeros((A, 8, 4, 3)),
@@ -280,7 +383,7 @@ class CellChecker:
             raise InvalidInput(f"Expected q with shape ({A}, 6), got {qa.shape}", field="q")
         if ia.shape != (A, 2):
             raise InvalidInput(f"Expected instrument with shape ({A}, 2), got {ia.shape}", field="instrument")
-        pi, pj = self._every if arm is None else self._pairs[arm]
+        pi, pj, arm_next, part_next = self._every if arm is None else self._pairs[arm]
         if not self.compiled:
             if not (np.isfinite(qa).all() and np.isfinite(ia).all()):
                 raise InvalidInput(_NOT_FINITE, field="q")
@@ -296,6 +399,8 @@ class CellChecker:
                 BROAD_PAD,
                 pi,
                 pj,
+                arm_next,
+                part_next,
                 *self._scratch,
                 self._out,
             )
@@ -306,6 +411,57 @@ class CellChecker:
             return ()
         names = self.names
         return tuple(sorted((names[pi[m]], names[pj[m]]) for m in self._out[:n]))
+
+    def first_hit(
+        self, Q: ArrayLike, instrument: ArrayLike, arm: int | None = None, judge: ArrayLike | None = None
+    ) -> tuple[int, tuple[tuple[str, str], ...]] | None:
+        """The first posture of a sequence at which :meth:`check` finds a pair, and the pairs; None if none does.
+
+        Q          : (S, A, 6) robot joints of every arm at each of S postures (a planned trajectory's samples)
+        instrument : (S, A, 2) roll and wrist of every arm's instrument
+        judge      : (S,) which postures to judge (default all): one equal to the one before has its answer
+
+        The same kernel as :meth:`check`, looped in compiled code: a planner judges thousands of postures at once.
+        """
+        Qa = np.ascontiguousarray(Q, dtype=np.float64)
+        Ia = np.ascontiguousarray(instrument, dtype=np.float64)
+        A = len(self.arm_names)
+        if Qa.ndim != 3 or Qa.shape[1:] != (A, 6):
+            raise InvalidInput(f"Expected Q with shape (S, {A}, 6), got {Qa.shape}", field="q")
+        if Ia.shape != (Qa.shape[0], A, 2):
+            raise InvalidInput(
+                f"Expected instrument with shape ({Qa.shape[0]}, {A}, 2), got {Ia.shape}", field="instrument"
+            )
+        which = np.ones(Qa.shape[0], dtype=np.bool_) if judge is None else np.ascontiguousarray(judge, dtype=np.bool_)
+        if not self.compiled:
+            for s in np.flatnonzero(which).tolist():
+                pairs = self.check(Qa[s], Ia[s], arm)
+                if pairs:
+                    return s, pairs
+            return None
+        pi, pj, arm_next, part_next = self._every if arm is None else self._pairs[arm]
+        found = int(
+            _first_hit(
+                Qa,
+                Ia,
+                which,
+                self._has_instrument,
+                *self._chain,
+                *self._parts,
+                BROAD_PAD,
+                pi,
+                pj,
+                arm_next,
+                part_next,
+                *self._scratch,
+                self._out,
+            )
+        )
+        if found == -1:
+            return None
+        if found < -1:
+            raise InvalidInput(f"posture {-2 - found}: {_NOT_FINITE}", field="q")
+        return found, self.check(Qa[found], Ia[found], arm)
 
     def _reference(self, q: FloatArray, inst: FloatArray, arm: int | None) -> tuple[tuple[str, str], ...]:
         postures = {

@@ -176,8 +176,12 @@ def arm_joints_from_instrument_pose_batch(
     jaw: ArrayLike | None = None,
     q_ref: ArrayLike | None = None,
     branch: Branch | None = None,
+    roll_hint: ArrayLike | None = None,
 ) -> ArmBatch:
     """Batch form of :func:`arm_joints_from_instrument_pose` over ``(N, 4, 4)`` poses.
+
+    q_ref     : (6,) or (N, 6) robot joints near which each solution is taken
+    roll_hint : (N,) instrument roll near which each roll is taken (a planned path keeps it continuous)
 
     Never raises for a single pose's problem; each row gets a status.
     """
@@ -185,7 +189,7 @@ def arm_joints_from_instrument_pose_batch(
     if T.ndim < 2 or T.shape[-2:] != (4, 4):
         raise InvalidPose(f"Expected T_0_V with shape (N, 4, 4), got {T.shape}", field="T_0_V")
     T = T.reshape(-1, 4, 4)
-    trocar = trocar_from_virtual_batch(T, arm.port, arm.instrument, jaw=jaw)
+    trocar = trocar_from_virtual_batch(T, arm.port, arm.instrument, jaw=jaw, roll_hint=roll_hint)
     # Rows the trocar rejected hold NaN or an out-of-range flange; the robot IK
     # flags them invalid too, and their status stays the trocar's.
     ik = joints_from_pose_batch(arm.robot, _robot_flange(arm, trocar.T_0_F), branch=branch, q_ref=q_ref)
@@ -224,6 +228,38 @@ def _arm_rows_from_rigid_poses(arm: ArmKinematics, T_0_V: FloatArray) -> _ArmRow
         block = _arm_batch(trocar, _joints_from_rigid_poses_batch(arm.robot, _robot_flange(arm, trocar.T_0_F)))
         q[sl], instrument[sl], status[sl] = block.q, block.instrument, block.status
     return _ArmRows(q=q, instrument=instrument, valid=status == ArmStatus.OK, status=status)
+
+
+def nearest_turns(q: FloatArray, q_ref: ArrayLike, limits: FloatArray) -> FloatArray:
+    """``q`` (..., 6) with each joint moved by whole turns to lie nearest ``q_ref`` where its ``limits`` allow."""
+    turn = 2.0 * np.pi
+    shifted = q + turn * np.round((np.asarray(q_ref) - q) / turn)
+    inside = (shifted >= limits[:, 0]) & (shifted <= limits[:, 1])
+    out: FloatArray = np.where(inside, shifted, q)
+    return out
+
+
+def arm_joints_along_path(arm: ArmKinematics, T_0_V: FloatArray, q_ref: FloatArray) -> _ArmRows:
+    """Joints for a planned path of rigid poses ``T_0_V`` (N, 4, 4), each robot joint taken nearest its row of
+    ``q_ref`` (N, 6) by whole turns where the joint's limits allow (the default branch, the default jaw).
+
+    The fast form of :func:`arm_joints_from_instrument_pose_batch` for poses the caller built as finite rigid
+    transforms (a planner's samples): the same solutions, three to four times sooner, because the rows are
+    not checked again and no reference posture steers the branch (a path keeps the arm's default branch);
+    the rows that fail so are solved again nearest their reference.
+    """
+    rows = _arm_rows_from_rigid_poses(arm, T_0_V)
+    q = rows.q
+    q[:] = nearest_turns(q, q_ref, arm.robot.joint_limits)
+    bad = ~rows.valid
+    if bad.any():
+        # a row the default wrap put beyond a limit may have a solution a whole turn away: the reference's
+        again = arm_joints_from_instrument_pose_batch(arm, T_0_V[bad], q_ref=q_ref[bad])
+        q[bad] = again.q
+        rows.instrument[bad] = again.instrument
+        rows.valid[bad] = again.valid
+        rows.status[bad] = again.status
+    return rows
 
 
 def _arm_batch(trocar: TrocarSolution, ik: BatchIK) -> ArmBatch:

@@ -10,7 +10,7 @@ with a reply subject of its own; a worker of the queue group
     result | error      the generated path, or the reason there is none; always last
 
 The protocol and the worker's side of it are described in
-:mod:`services.fluid_worker.handlers`; :func:`services.fluid_worker.client.request_generalize`
+:mod:`services.fluid_worker.handlers`; :func:`shared.fluid_client.request_generalize`
 is the requester's side.
 
 Choices made here:

@@ -50,6 +50,12 @@ class ArmJointSample(BaseModel):
     measured: FiniteVector = Field(min_length=1, description="joint positions the controller reported, rad or m")
     instrument: FiniteVector = Field(default_factory=list, description="instrument joints (rotation, wrist, yaw), rad")
     jaw: float = Field(default=0.0, allow_inf_nan=False, description="jaw opening, rad")
+    tick: int | None = Field(
+        default=None,
+        ge=0,
+        description="the arm's control tick that wrote the setpoint: each tick advances the setpoint's source by one "
+        "control period, whatever the stamps' jitter, so a replay goes by it",
+    )
 
     @model_validator(mode="after")
     def _lengths(self) -> Self:

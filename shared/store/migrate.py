@@ -55,3 +55,46 @@ async def aupgrade(url: str, revision: str = "head") -> None:
 
 async def adowngrade(url: str, revision: str = "base") -> None:
     await asyncio.to_thread(downgrade, url, revision)
+
+
+def current_and_head(url: str) -> tuple[str | None, str | None]:
+    """The database's revision and the history's head (None: no revision yet, an empty history)."""
+    from alembic.script import ScriptDirectory
+
+    head = ScriptDirectory.from_config(alembic_config(url)).get_current_head()
+    return _current_async(url), head
+
+
+def _current_async(url: str) -> str | None:
+    from alembic.runtime.migration import MigrationContext
+    from sqlalchemy.ext.asyncio import create_async_engine
+
+    async def read() -> str | None:
+        engine = create_async_engine(url)
+        try:
+            async with engine.connect() as conn:
+                return await conn.run_sync(lambda c: MigrationContext.configure(c).get_current_revision())
+        finally:
+            await engine.dispose()
+
+    return asyncio.run(read())
+
+
+async def await_head(url: str, timeout: float, interval: float = 0.5) -> None:
+    """Until the database is at the history's head (another service migrates it); TimeoutError after ``timeout``.
+
+    A service that uses the store but does not own its migrations (the planner) starts beside the one that
+    does (skill learning, or compose's migrate job) and must not upgrade it concurrently.
+    """
+    loop = asyncio.get_running_loop()
+    deadline = loop.time() + timeout
+    while True:
+        try:
+            current, head = await asyncio.to_thread(current_and_head, url)
+        except Exception:  # the file or the server is not there yet
+            current, head = None, "?"
+        if current is not None and current == head:
+            return
+        if loop.time() >= deadline:
+            raise TimeoutError(f"the store is at revision {current!r}, not at {head!r}, after {timeout:g} s")
+        await asyncio.sleep(interval)

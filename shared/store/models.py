@@ -1,8 +1,9 @@
 """ORM models of the trajectory store, the SQL database that replaces the thesis' MySQL (thesis 3.4.1, 3.4.5, 5.6).
 
 The schema changes only through ``migrations/`` (revision 0001 creates these
-tables, 0002 marks the built-in tasks); the models mirror it for queries. Times are float seconds since the
-Unix epoch, the stamps every message carries, so a data set's start and its
+tables, 0002 marks the built-in tasks, 0003 adds the planner's, 0004 the skills); the models
+mirror it for queries. Times are float seconds since the Unix epoch, the stamps
+every message carries, so a data set's start and its
 samples compare without a conversion.
 
 Tables:
@@ -26,8 +27,10 @@ Tables:
   ``t`` on (thesis 3.4.1).
 * ``recorder_cursors``: the last stream sequence the recorder committed,
   written in the same transaction as the blocks.
-* ``tasks``, ``demonstrations``, ``primitives``, ``kb_entries``, ``scenes``,
-  ``keyframe_trajectories``: ready for the skill pipeline and the planner.
+* ``tasks``, ``demonstrations``, ``primitives``, ``kb_entries``, ``scenes``:
+  the skill pipeline's. ``keyframe_trajectories`` and ``keyframe_runs``: the
+  planner's trajectories and their executions. ``skills``: a task instantiated at
+  a place, with its planned trajectory and run (thesis 5.7.4-5.7.6).
   A task's ``builtin`` is the key of the built-in task it stores (``knot``),
   which makes the row read-only; null for a user's task. Primitives are
   "stored by pointers to the original trajectory" (thesis 5.6 step 4,
@@ -41,6 +44,7 @@ from typing import Any
 from sqlalchemy import (
     JSON,
     BigInteger,
+    Boolean,
     Float,
     ForeignKey,
     Index,
@@ -202,7 +206,11 @@ class Scene(Base):
 
 
 class KeyframeTrajectory(Base):
-    """Key frames of a planned trajectory and their interpolation (thesis 3.4.4)."""
+    """A planned trajectory: every arm's key-frames and their interpolation (thesis 3.4.4).
+
+    ``keyframes`` holds the tracks (one key-frame list per arm, ``services.planner.schemas.ArmTrack``),
+    ``arm`` the arms' names joined by commas.
+    """
 
     __tablename__ = "keyframe_trajectories"
 
@@ -212,4 +220,47 @@ class KeyframeTrajectory(Base):
     arm: Mapped[str] = mapped_column(String(200), default="")
     interpolation: Mapped[str] = mapped_column(String(40), default="sigmoid")
     keyframes: Mapped[list[Any]] = mapped_column(JSON, default=list)
+    created: Mapped[float] = mapped_column(Float)
+    description: Mapped[str] = mapped_column(Text, default="", server_default="")
+    updated: Mapped[float] = mapped_column(Float, default=0.0, server_default="0")
+
+
+class KeyframeRun(Base):
+    """One execution of a key-frame trajectory, or a replay of a data set, on the arms (thesis 3.4.4, 3.4.5)."""
+
+    __tablename__ = "keyframe_runs"
+
+    id: Mapped[int] = mapped_column(Integer, primary_key=True)
+    trajectory_id: Mapped[int | None] = mapped_column(
+        ForeignKey("keyframe_trajectories.id", ondelete="SET NULL"), nullable=True, index=True
+    )
+    kind: Mapped[str] = mapped_column(String(20))  # "trajectory" or "replay"
+    state: Mapped[str] = mapped_column(String(20))
+    reason: Mapped[str | None] = mapped_column(Text, nullable=True)
+    gateway_id: Mapped[str | None] = mapped_column(String(64), nullable=True)
+    arms: Mapped[list[str]] = mapped_column(JSON, default=list)
+    duration: Mapped[float] = mapped_column(Float)
+    started: Mapped[float] = mapped_column(Float)
+    ended: Mapped[float | None] = mapped_column(Float, nullable=True)
+    tracking: Mapped[list[Any]] = mapped_column(JSON, default=list)
+    dataset_id: Mapped[int | None] = mapped_column(ForeignKey("datasets.id", ondelete="SET NULL"), nullable=True)
+
+
+class Skill(Base):
+    """A task's knowledge instantiated at a place and checked by the planner (thesis 5.7.4-5.7.6).
+
+    ``body`` is the instantiation's whole answer (what skill learning's ``GET /api/skills/{id}`` answers, without
+    the run); ``trajectory_id`` and ``run_id`` are the planner's, once the skill was executed.
+    """
+
+    __tablename__ = "skills"
+
+    id: Mapped[int] = mapped_column(Integer, primary_key=True)
+    task_id: Mapped[int] = mapped_column(ForeignKey("tasks.id", ondelete="CASCADE"), index=True)
+    place: Mapped[dict[str, Any]] = mapped_column(JSON, default=dict)
+    feasible: Mapped[bool] = mapped_column(Boolean)
+    duration: Mapped[float] = mapped_column(Float)
+    body: Mapped[dict[str, Any]] = mapped_column(JSON, default=dict)
+    trajectory_id: Mapped[int | None] = mapped_column(Integer, nullable=True)
+    run_id: Mapped[int | None] = mapped_column(Integer, nullable=True)
     created: Mapped[float] = mapped_column(Float)

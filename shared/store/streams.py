@@ -9,7 +9,7 @@ comes from the arm, not from this module):
 =====================  ==============================  =========================================================
 stream                 message                         columns
 =====================  ==============================  =========================================================
-arm.<a>.measured_js    :class:`ArmJointSample`          setpoint_0.., measured_0.., instrument_0.., jaw (rad, m)
+arm.<a>.measured_js    :class:`ArmJointSample`          setpoint_0.., measured_0.., instrument_0.., jaw (rad, m), tick
 arm.<a>.measured_cp    :class:`ArmPoseSample`           tip_x tip_y tip_z tip_qw tip_qx tip_qy tip_qz, flange_..
 arm.<a>.measured_cf    :class:`ForceSample`             fx fy fz (N), one row per amplifier reading
 arm.<a>.gripper        :class:`GripperSample`           closed (0 or 1)
@@ -78,19 +78,23 @@ _FORCE = ("fx", "fy", "fz")
 
 
 @cache
-def _arm_js_columns(n: int, k: int) -> tuple[str, ...]:
+def _arm_js_columns(n: int, k: int, tick: bool = False) -> tuple[str, ...]:
     return (
         *(f"setpoint_{i}" for i in range(n)),
         *(f"measured_{i}" for i in range(n)),
         *(f"instrument_{i}" for i in range(k)),
         "jaw",
+        *(("tick",) if tick else ()),
     )
 
 
 def _arm_js(m: BaseModel) -> Rows:
     assert isinstance(m, ArmJointSample)
-    cols = _arm_js_columns(len(m.measured), len(m.instrument))
-    return [m.stamp], [*m.setpoint, *m.measured, *m.instrument, m.jaw], cols
+    cols = _arm_js_columns(len(m.measured), len(m.instrument), m.tick is not None)
+    values = [*m.setpoint, *m.measured, *m.instrument, m.jaw]
+    if m.tick is not None:
+        values.append(float(m.tick))  # exact as a float64 up to 2**53 ticks
+    return [m.stamp], values, cols
 
 
 def _arm_cp(m: BaseModel) -> Rows:
@@ -160,7 +164,13 @@ def _object(**fields: cs.CoreSchema) -> cs.TypedDictSchema:
 _WIRE_POSE = _object(frame=_NAME, child=cs.str_schema(strict=True), position=_vector(3, 3), orientation=_vector(4, 4))
 _WIRE: dict[tuple[str, str], cs.TypedDictSchema] = {
     ("arm", "measured_js"): _object(
-        arm=_NAME, stamp=_STAMP, setpoint=_vector(1), measured=_vector(1), instrument=_vector(0), jaw=_F
+        arm=_NAME,
+        stamp=_STAMP,
+        setpoint=_vector(1),
+        measured=_vector(1),
+        instrument=_vector(0),
+        jaw=_F,
+        tick=cs.nullable_schema(cs.int_schema(strict=True, ge=0)),
     ),
     ("arm", "measured_cp"): _object(arm=_NAME, stamp=_STAMP, tip=_WIRE_POSE, flange=_WIRE_POSE),
     ("arm", "measured_cf"): _object(
@@ -193,8 +203,12 @@ def _table(rows: list[tuple[Any, ...]], columns: tuple[str, ...]) -> Batch:
 def _fast_arm_js(objs: list[Any]) -> Batch | None:
     n = {len(o["setpoint"]) for o in objs}
     k = {len(o["instrument"]) for o in objs}
-    if len(n) != 1 or len(k) != 1 or {len(o["measured"]) for o in objs} != n:
-        return None  # joint counts differ within the batch: message by message, as the model does it
+    ticked = {o["tick"] is not None for o in objs}
+    if len(n) != 1 or len(k) != 1 or len(ticked) != 1 or {len(o["measured"]) for o in objs} != n:
+        return None  # joint counts or the tick differ within the batch: message by message, as the model does it
+    if ticked.pop():
+        rows = [(o["stamp"], *o["setpoint"], *o["measured"], *o["instrument"], o["jaw"], o["tick"]) for o in objs]
+        return _table(rows, _arm_js_columns(n.pop(), k.pop(), True))
     rows = [(o["stamp"], *o["setpoint"], *o["measured"], *o["instrument"], o["jaw"]) for o in objs]
     return _table(rows, _arm_js_columns(n.pop(), k.pop()))
 

@@ -179,8 +179,13 @@ async def test_the_dataset_import_takes_a_larger_body_and_only_there() -> None:
         headers = {"content-length": str(limit + 1)}
         r = await client.post("/api/datasets/import", content=_chunks(16), headers=headers)
         assert r.status_code == 413 and "512 MiB" in r.json()["message"]
-    assert route_body_limits("frontend") == {"/api/skill_learning/datasets/import": limit}
-    assert route_body_limits("robot_gateway") == {}
+    trajectories = ROUTE_BODY_LIMITS["robot_gateway"]["/api/trajectories"]
+    assert route_body_limits("frontend") == {
+        "/api/skill_learning/datasets/import": limit,
+        "/api/robot_gateway/trajectories": trajectories,
+    }
+    assert route_body_limits("robot_gateway") == {"/api/trajectories": trajectories}
+    assert route_body_limits("device_sim") == {}
 
 
 def _raw_exchange(url: str, head: bytes, body: Iterable[bytes] = ()) -> tuple[bytes, bytes]:

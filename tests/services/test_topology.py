@@ -120,6 +120,17 @@ def test_compose_gives_each_service_the_launchers_environment(compose: dict[str,
         assert url.endswith(f":{next(s.port for s in SERVICES if s.name == name)}")
 
 
+def test_the_planner_is_told_where_the_gateway_and_the_store_answer(compose: dict[str, object]) -> None:
+    planner = next(s for s in SERVICES if s.name == "planner")
+    launched = service_env(planner, local_placement({"ARAMIS_ROBOT_GATEWAY_PORT": "9182"}), {})
+    assert launched["ARAMIS_PLANNER_GATEWAY_URL"] == "http://127.0.0.1:9182"
+    assert launched["ARAMIS_PLANNER_SKILL_LEARNING_URL"] == "http://127.0.0.1:8084"
+    composed = _services(compose)["planner"]["environment"]
+    # the gateway shares the simulated cell's network namespace: it answers under that container's name
+    assert composed["ARAMIS_PLANNER_GATEWAY_URL"] == "http://device_sim:8082"  # type: ignore[index]
+    assert composed["ARAMIS_PLANNER_SKILL_LEARNING_URL"] == "http://skill_learning:8084"  # type: ignore[index]
+
+
 def test_compose_is_deployable(compose: dict[str, object]) -> None:
     services = _services(compose)
     published = {name for name, s in services.items() if "ports" in s}

@@ -84,6 +84,15 @@ def test_degrees_are_converted_and_both_forms_rejected() -> None:
         parse_cell(data)
 
 
+def test_the_jerk_limit_defaults_from_the_acceleration_and_can_be_given() -> None:
+    data = _minimal()
+    arm = parse_cell(data).arms[0]
+    # filled in as loaded, so that the configuration shown names the limit in force
+    assert arm.max_joint_jerk == pytest.approx([5.0 / 0.05] * 6)
+    data["arms"][0]["max_joint_jerk_deg"] = [3000.0] * 6  # type: ignore[index]
+    assert parse_cell(data).arms[0].max_joint_jerk == pytest.approx([math.radians(3000.0)] * 6)
+
+
 def test_configured_limits_and_branch_reach_the_model() -> None:
     data = _minimal()
     data["arms"][0]["default_branch"] = {"shoulder": -1, "elbow": 1, "wrist": -1}  # type: ignore[index]
@@ -111,6 +120,7 @@ def test_configured_limits_and_branch_reach_the_model() -> None:
         (lambda d: d["arms"][0]["controller"].update(port=70000), "arms[0].controller.port"),
         (lambda d: d["arms"][0].update(joint_limits=[[1, -1]] * 6), "arms[0].joint_limits"),
         (lambda d: d["arms"][0].update(max_joint_velocity=[1.0] * 5), "arms[0].max_joint_velocity"),
+        (lambda d: d["arms"][0].update(max_joint_jerk=[100.0] * 5 + [0.0]), "arms[0].max_joint_jerk"),
         (lambda d: d["arms"][0]["mount"].update(position=[0, float("nan"), 0]), "arms[0].mount.position"),
         (lambda d: d["arms"][0].update(colour="red"), "arms[0].colour"),
         (lambda d: d["arms"].append(dict(d["arms"][0])), "<root>"),

@@ -24,7 +24,7 @@ from tests.system import REPO, System, running_system
 from tests.web.browser import CHROMIUM
 
 SCREENS = REPO / "docs" / "screens"
-ALL_SERVICES = {"device_sim", "robot_gateway", "frontend", "skill_learning", "fluid_worker"}
+ALL_SERVICES = {"device_sim", "robot_gateway", "frontend", "skill_learning", "planner", "fluid_worker"}
 #: Chromium's flags: no sandbox (the tests run as root in containers), WebGL on the CPU (SwiftShader: the
 #: machines have no GPU; three.js needs WebGL), nothing reached for on the network by itself.
 CHROMIUM_ARGS = [
@@ -43,7 +43,7 @@ CHROMIUM_ARGS = [
 def workbench(tmp_path_factory: pytest.TempPathFactory) -> Iterator[System]:
     if CHROMIUM is None:
         pytest.skip("no Chromium found (apt-get install chromium)")
-    # All five services, started one after another on 2 cores beside other tests: more time than one service.
+    # All six services, started one after another on 2 cores beside other tests: more time than one service.
     with running_system(tmp_path_factory.mktemp("workbench"), services=ALL_SERVICES, deadline=180.0) as system:
         yield system
 
@@ -87,12 +87,17 @@ def unpaced_page(chromium: Any, workbench: System, request: pytest.FixtureReques
     assert CHROMIUM is not None
     browser = chromium.browser_type.launch(executable_path=CHROMIUM, headless=True, args=UNPACED_ARGS)
     try:
-        yield from _page(browser, workbench, request, tmp_path)
+        yield from _page(browser, workbench, request, tmp_path, shooter=chromium)
     finally:
         browser.close()
 
 
-def _page(chromium: Any, workbench: System, request: pytest.FixtureRequest, tmp_path: Path) -> Iterator[Any]:
+def _page(
+    chromium: Any, workbench: System, request: pytest.FixtureRequest, tmp_path: Path, shooter: Any | None = None
+) -> Iterator[Any]:
+    """A page of ``chromium``; at its end a screenshot of it, or, with ``shooter`` (a paced browser), of the same
+    URL opened there: Chromium 156 without its frame-rate limit never finished a screenshot of the WebGL view
+    (20 s timeouts, also with the page's drawing loop stopped), though it does of a plain page."""
     context = chromium.new_context(viewport={"width": 1400, "height": 900}, base_url=workbench.url)
     context.set_default_timeout(20_000)
     pg = context.new_page()
@@ -105,10 +110,21 @@ def _page(chromium: Any, workbench: System, request: pytest.FixtureRequest, tmp_
         shots = tmp_path / "screens"
         shots.mkdir(exist_ok=True)
         try:
-            pg.screenshot(path=str(shots / f"{name}.png"), full_page=True)
-            if os.environ.get("ARAMIS_TEST_SCREENS") == "1":
-                SCREENS.mkdir(parents=True, exist_ok=True)
-                pg.screenshot(path=str(SCREENS / f"{name}.png"), full_page=True)
+            if shooter is None:
+                shot, shot_context = pg, None
+            else:
+                shot_context = shooter.new_context(viewport={"width": 1400, "height": 900}, base_url=workbench.url)
+                shot = shot_context.new_page()
+                shot.goto(pg.url)
+                shot.wait_for_load_state("networkidle")
+            try:
+                shot.screenshot(path=str(shots / f"{name}.png"), full_page=True)
+                if os.environ.get("ARAMIS_TEST_SCREENS") == "1":
+                    SCREENS.mkdir(parents=True, exist_ok=True)
+                    shot.screenshot(path=str(SCREENS / f"{name}.png"), full_page=True)
+            finally:
+                if shot_context is not None:
+                    shot_context.close()
         finally:
             context.close()
     assert not errors, f"JavaScript errors on the page: {errors}"

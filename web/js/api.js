@@ -64,6 +64,7 @@ export async function request(path, { method = "GET", body, signal, raw = false 
 export const get = (path, opts) => request(path, { ...opts, method: "GET" });
 export const post = (path, body, opts) => request(path, { ...opts, method: "POST", body });
 export const put = (path, body, opts) => request(path, { ...opts, method: "PUT", body });
+export const patch = (path, body, opts) => request(path, { ...opts, method: "PATCH", body });
 export const del = (path, opts) => request(path, { ...opts, method: "DELETE" });
 
 /**

@@ -14,6 +14,8 @@ const ROUTES = {
   online: () => import("./views/online.js"),
   tasks: () => import("./views/tasks.js"),
   recordings: () => import("./views/recordings.js"),
+  keyframes: () => import("./views/keyframes.js"),
+  skills: () => import("./views/skills.js"),
 };
 const DEFAULT = "status";
 

@@ -76,7 +76,13 @@ the demonstration and tracing a particle released at the start:
    numbers for each ``group_sink``, and the settings tried with the sink and
    not kept (``group_size``, ``stir_radius``, ``sink_cells``, ``arrive_tol``,
    scaled presets, finer grids), are in
-   docs/decisions/0009-sink-riding-with-the-stirring-group.md.
+   docs/decisions/0009-sink-riding-with-the-stirring-group.md. The sink's fast
+   return onto the demonstrated path is what puts the primitive behind a DMP
+   from where another demonstration of the shape started (a person keeps the
+   start's displacement longer); carrying that displacement along the path
+   wins there only by falling behind the DMP from the offset start, so it is
+   not done
+   (docs/decisions/0027-fluid-from-another-demonstrations-start.md).
 6. **Outflow (5.8).** At the end point a block of about ``sink_cells x sink_cells``
    fluid cells is a mass sink (``div u = s < 0`` there); its strength is faded
    in by a sigmoid centred at ``outflow_centre`` times the demonstrated

@@ -2,7 +2,7 @@
 
 The control thread of a manipulator samples one of these profiles every cycle
 (3 ms, thesis 3.5) and sends the sample through the
-:class:`~services.robot_gateway.core.checks.SetpointGuard`.
+:class:`~shared.safety.checks.SetpointGuard`.
 
 :class:`JointMove` goes from rest at ``q0`` to rest at ``q1`` in the least time
 the per-joint limits allow, every joint starting and ending together.

@@ -38,7 +38,7 @@ Choices, and why:
 * Sampled every ``dt``, the discrete velocity ``(q_k - q_{k-1}) / dt`` is the mean of the continuous
   velocity over the cycle and the discrete acceleration a weighted mean of the continuous one over two
   cycles (see :mod:`~services.robot_gateway.core.motion`), so samples of a profile within the limits pass
-  the :class:`~services.robot_gateway.core.checks.SetpointGuard`, including the first step from rest and
+  the :class:`~shared.safety.checks.SetpointGuard`, including the first step from rest and
   the hold after the last sample.
 * **Exact endpoints**: ``sample(t)`` for ``t <= 0`` is the first waypoint, for ``t >= duration`` the
   last one, bit for bit; in between ``s`` is clipped to the profile's range.

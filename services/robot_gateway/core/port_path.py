@@ -4,7 +4,7 @@ A ``move_cp`` of an inserted instrument turns the shaft about the port point and
 (thesis 3.3: the port is a fixed point of every motion through the abdominal wall). The straight
 joint-space line of a :class:`~services.robot_gateway.core.motion.JointMove` to the target's joints leaves
 the port for tilts above about 10 degrees (41 mm off at 30 degrees on the ARAMIS cell's arm1), and the
-:class:`~services.robot_gateway.core.port.PortGuard` then refuses the move. :func:`plan_port_path` plans
+:class:`~shared.safety.port.PortGuard` then refuses the move. :func:`plan_port_path` plans
 the path about the port instead:
 
 1. The target is solved first (trocar and robot IK nearest the start, thesis 3.3.4, A.3), so that a target
@@ -25,7 +25,7 @@ the path about the port instead:
    (:mod:`~services.robot_gateway.core.path_profile`).
 5. The profile is then sampled on the ticks' own 3 ms grid and judged as the ticks will judge it: the
    joint limits and the per-cycle velocity and acceleration of the
-   :class:`~services.robot_gateway.core.checks.SetpointGuard` (including the hold after the last
+   :class:`~shared.safety.checks.SetpointGuard` (including the hold after the last
    sample), and :meth:`PortGuard.check_path`. A segment of the spline whose samples leave the port or a
    joint limit gets a waypoint in its middle; samples beyond a velocity or acceleration limit slow the
    whole profile by the excess. Then steps 4 and 5 again, up to ``MAX_ROUNDS`` times.
@@ -109,9 +109,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import ArrayLike
 
-from services.robot_gateway.core.checks import SetpointGuard, finite_vector
 from services.robot_gateway.core.path_profile import PathProfile, SplinePath, plan_profile, tick_times
-from services.robot_gateway.core.port import PortGuard
 from shared.errors import Infeasible, InvalidInput, JointLimitViolation, KinematicsError, PlanningError, Singular
 from shared.kinematics.chain import (
     ArmKinematics,
@@ -122,6 +120,8 @@ from shared.kinematics.chain import (
 from shared.kinematics.port_motion import PortInterpolation
 from shared.kinematics.robots import all_joints_from_pose
 from shared.kinematics.transforms import FloatArray
+from shared.safety.checks import SetpointGuard, finite_vector
+from shared.safety.port import PortGuard
 
 __all__ = [
     "MAX_ROUNDS",

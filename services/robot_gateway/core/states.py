@@ -43,8 +43,8 @@ from __future__ import annotations
 import math
 import threading
 
-from services.robot_gateway.core.checks import Rejection
 from shared.errors import InvalidInput, StateConflict
+from shared.safety.checks import Rejection
 from shared.schemas.state import ArmState, OperatingState
 
 __all__ = ["ArmStateMachine"]

@@ -182,6 +182,9 @@ async def test_control_api_steps_on_foot_switches_and_injects_faults(sim: Simula
             assert r.json()["arms"][0]["controller"]["port"] == sim.controllers["arm1"].address[1]
             r = await client.get("/api/status")
             assert set(r.json()["devices"]) >= {"arm1.controller", "arm1.drives", "arm1.amplifier", "switches"}
+            r = await client.get("/api/devices")  # each listed under the name its routes take
+            for device in r.json()["data"]:
+                assert (await client.get(f"/api/devices/{device['name']}/events")).status_code == 200, device
     finally:
         await switches.shutdown()
 

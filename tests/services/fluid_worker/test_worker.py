@@ -17,13 +17,13 @@ from typing import Any
 import numpy as np
 import pytest
 
-from services.fluid_worker.client import request_generalize
 from services.fluid_worker.handlers import FluidWorker, Job, run_job, solve
 from services.fluid_worker.main import running_worker
 from services.fluid_worker.settings import FluidWorkerSettings
 from shared import topics
 from shared.bus import Bus, _connect_client
 from shared.errors import CommsTimeout, HardwareError, InvalidInput
+from shared.fluid_client import request_generalize
 from shared.schemas.fluid import FLUID_REPLY, FluidError, FluidProgress, FluidResult, GeneralizeRequest
 from shared.schemas.health import ServiceHealth
 

@@ -42,10 +42,12 @@ async def tolerant_gateway(sim: SimulatedCell, tmp_path: Path) -> AsyncIterator[
 
 
 @pytest.fixture(scope="session", autouse=True)
-def compiled_kernels() -> None:
+def compiled_kernels(tmp_path_factory: pytest.TempPathFactory) -> None:
     """The numba kernels of the control tick and the simulated servo compiled (or loaded from numba's cache)
     before any test's loops run: on a fresh checkout a compile takes seconds, and one inside a test that runs
-    the simulated cell in its loop stalls the simulated switch box into the emergency stop."""
+    the simulated cell in its loop stalls the simulated switch box into the emergency stop. A gateway built
+    (not started) compiles the collision checker's, the port guard's and the compiled chain's kernels."""
+    Gateway(load_cell("aramis"), GatewaySettings(data_dir=tmp_path_factory.mktemp("warm")))
     q = np.zeros(6)
     JointServo(q, np.tile([-1.0, 1.0], (6, 1)), np.ones(6), np.ones(6))
     for cls in (TrackingFilter, SynchronizedTrackingFilter):

@@ -205,6 +205,43 @@ async def test_streamed_commands_are_validated_here_and_applied_there(
     await _reaches(sim_process, "arm1", held["setpoint_js"], tol=1e-5)
 
 
+async def test_a_rest_client_that_disconnects_mid_stream_leaves_the_arm_holding(
+    sim_process: SimProcess, client: httpx.AsyncClient, gateway: str
+) -> None:
+    """A servo_jp stream over REST whose client goes away with a request in flight: the stream goes stale,
+    the arm holds where the stream left it, enabled, and the controller stands there."""
+    rt = await _homed(client)
+    start = np.array(rt["setpoint_js"])
+    # Steps small enough to be taken from rest whenever the tick saw the previous one or not.
+    step = 0.4 * A_MAX * PERIOD**2
+    q = start.copy()
+    async with httpx.AsyncClient(base_url=gateway, timeout=10.0) as streamer:
+        for _ in range(60):
+            q[5] += step  # J6 turns the inserted shaft on its port
+            r = await streamer.post("/api/arms/arm1/servo_jp", json={"position": q.tolist()})
+            assert r.status_code == 200, r.text
+        assert r.json()["source"] == "stream"
+        # The client goes away with a request in flight.
+        q[5] += step
+        pending = asyncio.create_task(streamer.post("/api/arms/arm1/servo_jp", json={"position": q.tolist()}))
+        await asyncio.sleep(0)
+        pending.cancel()
+    with pytest.raises(asyncio.CancelledError):
+        await pending
+    held = await _until(client, "the stale stream to hold", lambda a: a["source"] == "hold")
+    assert held["state"] == "ENABLED" and held["fault"] is None, held
+    held_q = np.array(held["setpoint_js"])
+    assert held_q[5] - start[5] > 50 * step  # the stream did move the arm
+    await _reaches(sim_process, "arm1", held["setpoint_js"], tol=1e-5)
+    cycles = (await sim_process.controller("arm1"))["cycles"]
+    ctl = await _poll(lambda: sim_process.controller("arm1"), lambda c: c["cycles"] >= cycles + 30, "controller cycles")
+    np.testing.assert_allclose(ctl["q"], held_q, atol=1e-5)
+    assert ctl["alarm"] is None and ctl["realtime"]
+    after = await _arm(client)
+    assert after["source"] == "hold" and after["setpoint_js"] == held["setpoint_js"]
+    assert after["state"] == "ENABLED"
+
+
 async def test_a_killed_control_process_is_reported_refuses_motion_and_restarts(
     sim_process: SimProcess, client: httpx.AsyncClient
 ) -> None:

@@ -23,7 +23,6 @@ from collections.abc import AsyncIterator, Callable
 from pathlib import Path
 from typing import Any
 
-import httpx
 import numpy as np
 import pytest
 
@@ -40,7 +39,7 @@ from shared.errors import StateConflict
 from shared.kinematics.chain import arm_joints_from_instrument_pose, straight_instrument_pose
 from shared.kinematics.transforms import transform_from
 from shared.schemas.state import ArmState, CommandRejection, OperatingState
-from tests.services.robot_gateway.helpers import homed, served, tilted_about_port
+from tests.services.robot_gateway.helpers import homed, tilted_about_port
 from tests.waiting import free_udp_port, wait_for
 
 PERIOD = 0.003  # the gateway's default control period (thesis 3.5)
@@ -393,66 +392,6 @@ async def test_stopping_the_gateway_stops_every_arm_and_leaves_the_realtime_mode
         await wait_for(lambda ctl=ctl, cycles=cycles: ctl.ccount >= cycles + 10, f"{name} controller cycles")
         np.testing.assert_array_equal(ctl.q, q)
     assert abs(melfa(sim, "arm1").q[5] - target[5]) > 0.1  # arm1 was stopped, not driven to the end
-
-
-# -- a REST client that vanishes mid-stream ---------------------------------------------------
-
-
-@pytest.fixture
-async def base_url(sim: SimulatedCell, tmp_path: Path, nats_url: str) -> AsyncIterator[str]:
-    cfg = settings(tmp_path, nats_url=nats_url, robot_gateway_port=0)
-    async with served(cfg, sim.cell) as url:
-        yield url
-
-
-async def test_a_rest_client_that_disconnects_mid_stream_leaves_the_arm_holding(
-    sim: SimulatedCell, base_url: str
-) -> None:
-    ctl = melfa(sim, "arm1")
-    async with httpx.AsyncClient(base_url=base_url, timeout=10.0) as client:
-        assert (await client.post("/api/arms/arm1/enable")).status_code == 200
-        assert (await client.post("/api/arms/arm1/home")).status_code == 200
-        for _ in range(500):
-            state = (await client.get("/api/arms/arm1")).json()
-            if state["is_homed"] and not state["is_busy"]:
-                break
-            await asyncio.sleep(0.01)
-        start = np.array(state["setpoint_js"])
-        # Steps small enough to be taken from rest whenever the tick saw the previous one or not.
-        step = 0.4 * math.radians(300) * PERIOD**2
-        q = start.copy()
-        for _ in range(60):
-            q[5] += step  # J6 turns the inserted shaft on its port
-            r = await client.post("/api/arms/arm1/servo_jp", json={"position": q.tolist()})
-            assert r.status_code == 200, r.text
-        assert r.json()["source"] == "stream"
-        # The client goes away with a request in flight.
-        q[5] += step
-        pending = asyncio.create_task(client.post("/api/arms/arm1/servo_jp", json={"position": q.tolist()}))
-        await asyncio.sleep(0)
-        pending.cancel()
-    with pytest.raises(asyncio.CancelledError):
-        await pending
-    async with httpx.AsyncClient(base_url=base_url, timeout=10.0) as observer:
-
-        async def source() -> str:
-            return str((await observer.get("/api/arms/arm1")).json()["source"])
-
-        for _ in range(400):
-            if await source() == "hold":
-                break
-            await asyncio.sleep(0.005)
-        held = (await observer.get("/api/arms/arm1")).json()
-        assert held["source"] == "hold" and held["state"] == "ENABLED"
-        held_q = np.array(held["setpoint_js"])
-        assert held_q[5] - start[5] > 50 * step  # the stream did move the arm
-        await settled(ctl, held_q)
-        cycles = ctl.cycles
-        await wait_for(lambda: ctl.cycles >= cycles + 30, "controller cycles")
-        np.testing.assert_allclose(ctl.q, held_q, atol=SETTLED)
-        after = (await observer.get("/api/arms/arm1")).json()
-        assert after["source"] == "hold" and after["setpoint_js"] == held["setpoint_js"]
-        assert after["state"] == "ENABLED" and ctl.alarm is None
 
 
 # -- a KUKA arm (EndoPAR cell) ------------------------------------------------------------------

@@ -28,6 +28,8 @@ TABLES = {
     "kb_entries",
     "scenes",
     "keyframe_trajectories",
+    "keyframe_runs",
+    "skills",
 }
 
 

@@ -76,3 +76,24 @@ def test_a_changed_joint_count_is_refused_per_message() -> None:
     refused = buf.add_many(kind[1], later, [6, 7, 8])
     assert [seq for seq, _ in refused] == [6] and "columns" in refused[0][1].message
     assert buf.count == 7 and buf.seq_last == 8
+
+
+def test_the_gateways_tick_is_a_column_and_takes_the_fast_path() -> None:
+    key, data = _payloads("arm.arm1.measured_js")
+    kind = stream_of_subject("aramis.gateway." + key)
+    assert kind is not None
+    ticked = []
+    for i, one in enumerate(data):
+        m = json.loads(one)
+        m["tick"] = 1000 + 2 * i
+        ticked.append(json.dumps(m).encode())
+    fast = kind[1].fast_rows(ticked)
+    assert fast is not None and fast[2][-1] == "tick"
+    assert np.array_equal(fast[1][:, -1], 1000 + 2 * np.arange(len(data)))
+    assert kind[1].fast_rows(data) is not None  # the publishers' "tick": null is the fast path's too
+    buf = StreamBuffer(key)
+    assert buf.add_many(kind[1], ticked, list(range(1, len(ticked) + 1))) == []
+    t, v = buf.arrays()
+    t_ref, v_ref, refused = _one_by_one(key, ticked)
+    assert refused == [] and t.tobytes() == t_ref.tobytes() and np.ascontiguousarray(v).tobytes() == v_ref.tobytes()
+    assert buf.add_many(kind[1], data[:1], [len(ticked) + 1])[0][1].message.count("columns") == 1  # no tick: refused

@@ -76,6 +76,8 @@ class TaskEditor {
       undo: button("undo", "↶ Undo", () => this.undo()),
       redo: button("redo", "↷ Redo", () => this.redo()),
       track: button("add-track", "+ Track", () => this.edit((d) => ({ ...d, task: model.addTrack(d.task) }))),
+      // thesis 5.7.4: the stored task's knowledge instantiated at a new place (views/skills.js)
+      instantiate: button("instantiate", "Instantiate…", () => { location.hash = `#/skills/${this.meta.id}`; }),
     };
     this.buttons.undo.title = "Ctrl+Z";
     this.buttons.redo.title = "Ctrl+Shift+Z";
@@ -100,6 +102,8 @@ class TaskEditor {
       h("aside.task-browser", {},
         h("div.browser-head", {}, h("h2", { text: "Task patterns" }),
           h("a.button", { href: "#/tasks", id: "new-task", text: "New" })),
+        // beside the list, not in the editor's toolbar: a wider toolbar wraps and moves the timeline under a drag
+        h("div.browser-actions", {}, this.buttons.instantiate),
         this.list),
       h("section.task-editor", {},
         h("div.toolbar", {}, this.heading, this.dirtyMark, h("span.spacer"), this.validity, this.buttons.undo, this.buttons.redo,
@@ -426,6 +430,7 @@ class TaskEditor {
     }
     this.buttons.save.disabled = this.readonly;
     this.buttons.copy.disabled = this.meta.id == null;
+    this.buttons.instantiate.disabled = this.meta.id == null || this.dirty;
     this.buttons.del.disabled = this.readonly || this.meta.id == null;
     this.buttons.undo.disabled = this.readonly || !this.history.canUndo;
     this.buttons.redo.disabled = this.readonly || !this.history.canRedo;

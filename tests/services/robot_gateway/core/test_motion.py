@@ -7,10 +7,10 @@ import math
 import numpy as np
 import pytest
 
-from services.robot_gateway.core.checks import Rejection, SetpointGuard
 from services.robot_gateway.core.motion import JointMove, StopProfile
 from shared.errors import InvalidInput
 from shared.kinematics.transforms import FloatArray
+from shared.safety.checks import Rejection, SetpointGuard
 
 DT = 0.003  # the gateway's control period (thesis 3.5)
 

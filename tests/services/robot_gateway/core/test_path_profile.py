@@ -13,7 +13,6 @@ import numpy as np
 import pytest
 from scipy.interpolate import CubicSpline
 
-from services.robot_gateway.core.checks import SetpointGuard
 from services.robot_gateway.core.motion import JointMove
 from services.robot_gateway.core.path_profile import (
     PLAN_MARGIN,
@@ -23,6 +22,7 @@ from services.robot_gateway.core.path_profile import (
     tick_times,
 )
 from shared.errors import InvalidInput
+from shared.safety.checks import SetpointGuard
 
 DT = 0.003
 V = np.radians([60, 60, 60, 90, 90, 120])

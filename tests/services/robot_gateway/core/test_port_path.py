@@ -15,10 +15,8 @@ import numpy as np
 import pytest
 
 from services.robot_gateway.core import port_path as port_path_module
-from services.robot_gateway.core.checks import SetpointGuard
 from services.robot_gateway.core.motion import JointMove, StopProfile
 from services.robot_gateway.core.path_profile import tick_times
-from services.robot_gateway.core.port import PortGuard
 from services.robot_gateway.core.port_path import PortPath, plan_port_path, port_path_steps
 from shared.cell import arm_kinematics, home_postures, load_cell
 from shared.errors import JointLimitViolation, PlanningError, Unreachable
@@ -29,6 +27,8 @@ from shared.kinematics.chain import (
     straight_instrument_pose,
 )
 from shared.kinematics.transforms import matrix_from_axis_angle, transform_from
+from shared.safety.checks import SetpointGuard
+from shared.safety.port import PortGuard
 
 CELL = load_cell("aramis")
 DT = 0.003

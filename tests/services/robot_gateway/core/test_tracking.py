@@ -12,9 +12,9 @@ import numpy as np
 import pytest
 
 from services.robot_gateway.core import motion
-from services.robot_gateway.core.checks import SetpointGuard
 from services.robot_gateway.core.motion import SynchronizedTrackingFilter, TrackingFilter
 from shared.errors import InvalidInput
+from shared.safety.checks import SetpointGuard
 
 DT = 0.003
 V = np.radians([60, 60, 60, 90, 90, 120])

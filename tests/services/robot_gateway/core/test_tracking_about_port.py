@@ -11,12 +11,12 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from services.robot_gateway.core.checks import SetpointGuard
 from services.robot_gateway.core.motion import SynchronizedTrackingFilter, TrackingFilter
-from services.robot_gateway.core.port import PortGuard
 from shared.cell import arm_kinematics, home_postures, load_cell
 from shared.kinematics.chain import arm_joints_from_instrument_pose, straight_instrument_pose
 from shared.kinematics.transforms import matrix_from_axis_angle, transform_from
+from shared.safety.checks import SetpointGuard
+from shared.safety.port import PortGuard
 
 CELL = load_cell("aramis")
 KIN = arm_kinematics(CELL, "arm1")

@@ -62,7 +62,7 @@ class Rejection:
 
     ``code`` is one of ``"shape"``, ``"not_finite"``, ``"joint_limit"``,
     ``"velocity"``, ``"acceleration"``, ``"collision"``, ``"port"``
-    (:mod:`~services.robot_gateway.core.port`), ``"state"``;
+    (:mod:`~shared.safety.port`), ``"state"``;
     ``reason`` is a sentence naming the joint and the numbers; ``field`` the
     input at fault; ``joint`` the 0-based joint index when one joint is at fault.
     """
@@ -265,6 +265,43 @@ class SetpointGuard:
             else:
                 return None
         return self._check_arrays(q, q_prev, v_prev)
+
+    def check_path(
+        self, Q: ArrayLike, q0: ArrayLike, v0: ArrayLike | None = None, *, hold: bool = True
+    ) -> tuple[int, Rejection] | None:
+        """The first setpoint of the sequence ``Q`` that :meth:`check` would refuse, written one per cycle after
+        ``q0`` (moving at ``v0``, zeros: at rest), and its rejection; None if every one passes.
+
+        Q    : (N, n) the setpoints in the order they are written, rad
+        hold : judge also the hold after the last one (``Q[-1]`` again), as the tick writes it once the motion ends
+
+        The same arithmetic as :meth:`check` on whole arrays (a planner judges thousands of setpoints at once);
+        the failing one is judged by :meth:`check` itself, so the answer and its words are the same as the ticks'.
+        The index is into ``Q`` (``N`` for the hold).
+        """
+        P = np.asarray(Q, dtype=np.float64)
+        if P.ndim != 2 or P.shape[1] != self.n or P.shape[0] < 1:
+            raise InvalidInput(f"Expected Q with shape (N, {self.n}), got {P.shape}", field="Q")
+        start = np.asarray(q0, dtype=np.float64).reshape(1, self.n)
+        steps = np.vstack([start, P, P[-1:]] if hold else [start, P])
+        v = np.diff(steps, axis=0) / self.dt
+        v_prev = np.vstack(
+            [np.zeros((1, self.n)) if v0 is None else np.asarray(v0, dtype=np.float64).reshape(1, -1), v[:-1]]
+        )
+        acc = (v - v_prev) / self.dt
+        lo, hi = self.limits[:, 0], self.limits[:, 1]
+        ok = (
+            np.all((steps[1:] >= lo) & (steps[1:] <= hi), axis=1)
+            & np.all(np.abs(v) <= self._v_lim, axis=1)
+            & np.all(np.abs(acc) <= self._a_lim, axis=1)
+        )
+        while not ok.all():
+            k = int(np.argmax(~ok))
+            rejection = self._check_arrays(steps[k + 1], steps[k], v_prev[k])
+            if rejection is not None:
+                return k, rejection
+            ok[k] = True  # the vector test was off by a rounding the scalar test does not make
+        return None
 
     def _check_arrays(self, q: ArrayLike, q_prev: FloatArray, v_prev: FloatArray) -> Rejection | None:
         """:meth:`check` on NumPy arrays: every input, and the rejection's words."""

@@ -4,9 +4,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from services.robot_gateway.core.port import PortGuard
 from shared.cell import arm_kinematics, home_postures, load_cell
 from shared.kinematics.chain import ArmKinematics, flange_pose_from_arm_joints
+from shared.safety.port import PortGuard
 
 CELL = load_cell("aramis")
 
@@ -28,6 +28,9 @@ def test_the_compiled_shaft_numbers_agree_with_the_reference_chain() -> None:
     np.testing.assert_allclose(d_ref, _distance(kin, Q), atol=1e-12)
     for q, d, s in zip(Q, d_ref, s_ref, strict=True):
         np.testing.assert_allclose(guard.shaft(q), (d, s), atol=1e-12)
+    d_rows, s_rows = guard.shaft_rows(Q)  # a planned path's numbers: the same compiled arithmetic, row by row
+    assert np.array_equal(d_rows, [guard.shaft(q)[0] for q in Q])
+    np.testing.assert_allclose(s_rows, s_ref, atol=1e-12)
 
 
 def test_a_step_passes_only_if_no_point_of_its_segment_leaves_the_tolerance() -> None:

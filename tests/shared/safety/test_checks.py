@@ -5,8 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from services.robot_gateway.core.checks import Rejection, SetpointGuard
 from shared.errors import InvalidInput
+from shared.safety.checks import Rejection, SetpointGuard
 
 DT = 0.01  # a round period keeps the hand arithmetic readable
 LIMITS = [[-1.0, 1.0], [-2.0, 2.0], [-2.62, 2.62]]
@@ -277,3 +277,30 @@ def test_the_float_path_answers_as_the_array_path(guard: SetpointGuard) -> None:
         answers.add(None if expected is None else "stream " + expected.code)
     # every kind of answer came up, so both paths were compared on each
     assert answers >= {None, "velocity", "acceleration", "joint_limit", "not_finite", "stream velocity"}
+
+
+@pytest.mark.parametrize("seed", range(30))
+def test_check_path_finds_what_checking_one_setpoint_per_cycle_finds(seed: int) -> None:
+    # random smooth-ish paths about the limits: the batch answer is the loop's, index and words
+    rng = np.random.default_rng(seed)
+    guard = SetpointGuard([[-3.0, 3.0]] * 6, [2.0] * 6, [8.0] * 6, 0.003)
+    acc = rng.uniform(-8.3, 8.3, (60, 6)) * rng.uniform(0.2, 1.0)
+    Q = np.cumsum(np.cumsum(acc * 0.003, axis=0) * 0.003, axis=0) * rng.uniform(0.5, 40.0) + rng.uniform(-2.9, 2.9, 6)
+    q0 = Q[0] - rng.uniform(-1e-4, 1e-4, 6)
+    expected = None
+    q_prev, v_prev = q0, np.zeros(6)
+    for k, q in enumerate([*Q, Q[-1]]):
+        rejection = guard.check(q, q_prev, v_prev)
+        if rejection is not None:
+            expected = (k, rejection)
+            break
+        v_prev, q_prev = (q - q_prev) / 0.003, q
+    assert guard.check_path(Q, q0) == expected
+
+
+def test_check_path_judges_the_hold_after_the_last_setpoint() -> None:
+    guard = SetpointGuard([[-3.0, 3.0]], [2.0], [8.0], 0.003)
+    moving = np.array([[0.0], [0.003], [0.006]])  # 1 rad/s at the end: stopping in one cycle is 333 rad/s²
+    assert guard.check_path(moving, [-0.003], [1.0], hold=False) is None
+    found = guard.check_path(moving, [-0.003], [1.0])
+    assert found is not None and found[0] == 3 and found[1].code == "acceleration"

@@ -7,8 +7,8 @@ shaft; any other motion displaces the port and harms the patient. The trocar
 kinematics (:mod:`shared.kinematics.trocar`) produce joints that obey this, but a
 joint-space motion (``move_jp``, a joint stream, the interpolation between two
 Cartesian targets) need not. :class:`PortGuard` judges joint setpoints of one arm
-against it; like :class:`~services.robot_gateway.core.checks.SetpointGuard` it
-answers ``None`` or a :class:`~services.robot_gateway.core.checks.Rejection`
+against it; like :class:`~shared.safety.checks.SetpointGuard` it
+answers ``None`` or a :class:`~shared.safety.checks.Rejection`
 (code ``"port"``) and never raises for a bad setpoint.
 
 Geometry (the instrument model of :mod:`shared.kinematics.trocar`): the shaft
@@ -101,11 +101,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from services.robot_gateway.core.checks import Rejection
 from shared.jit import njit
 from shared.kinematics.chain import ArmKinematics, flange_pose_from_arm_joints
 from shared.kinematics.compiled import ArmPoses, compiled_poses
 from shared.kinematics.transforms import FloatArray
+from shared.safety.checks import Rejection
 
 __all__ = ["CAPTURE_RADIUS", "PathViolation", "PortGuard", "PortState"]
 
@@ -149,6 +149,33 @@ def _shaft_step_py(
 
 
 _shaft_step = njit(_shaft_step_py)
+
+
+def _shaft_rows_py(
+    Q: FloatArray,
+    a: FloatArray,
+    d: FloatArray,
+    ca: FloatArray,
+    sa: FloatArray,
+    sign: FloatArray,
+    offset: FloatArray,
+    T0: FloatArray,
+    E: FloatArray,
+    shaft: float,
+    wlen: float,
+    P: FloatArray,
+    T_0_F: FloatArray,
+    T_0_V: FloatArray,
+    out: FloatArray,
+) -> None:
+    """``(d, sigma)`` of every row of ``Q`` (N, 6) into ``out`` (N, 2): the tick's own arithmetic, row by row."""
+    for k in range(Q.shape[0]):
+        dk, sk, _ = _shaft_step(Q[k], Q[k], a, d, ca, sa, sign, offset, T0, E, shaft, wlen, P, T_0_F, T_0_V)
+        out[k, 0] = dk
+        out[k, 1] = sk
+
+
+_shaft_rows = njit(_shaft_rows_py)
 
 
 @dataclass(frozen=True, slots=True)
@@ -196,6 +223,7 @@ class PortGuard:
         self._args = (*ArmPoses(kin).kernel_args, self.port)
         self._scratch = (np.empty((4, 4)), np.empty((4, 4)))
         _shaft_step(np.zeros(6), np.zeros(6), *self._args, *self._scratch)  # compile now, not in a tick
+        _shaft_rows(np.zeros((1, 6)), *self._args, *self._scratch, np.empty((1, 2)))
         # the numbers of the two newest joint vectors judged: (q as bytes, d, sigma)
         self._a: tuple[bytes, float, float] | None = None
         self._b: tuple[bytes, float, float] | None = None
@@ -219,6 +247,14 @@ class PortGuard:
         s = np.einsum("ij,ij->i", r, z)
         e = r - s[:, None] * z
         return np.sqrt(np.einsum("ij,ij->i", e, e)), s
+
+    def shaft_rows(self, Q: FloatArray) -> tuple[FloatArray, FloatArray]:
+        """``(d (N,), sigma (N,))`` of robot joints ``Q`` (N, 6) through the tick's compiled chain, m: what the
+        ticks will compute of each sample, at a tenth of :meth:`shaft_batch`'s cost for a planned path."""
+        Qa = np.ascontiguousarray(Q, dtype=np.float64)
+        out = np.empty((Qa.shape[0], 2))
+        _shaft_rows(Qa, *self._args, *self._scratch, out)
+        return out[:, 0], out[:, 1]
 
     def state(self, q: FloatArray) -> PortState:
         """Where the shaft axis of joints ``q`` (6,) stands (distance, depth, inserted)."""
@@ -320,7 +356,7 @@ class PortGuard:
         Q[0] is where the motion starts (the current setpoint), ``times`` (N,) the time of each
         sample along the motion (s, ``times[0] = 0``), ``duration`` the motion's, for the reason.
         """
-        d, s = self.shaft_batch(Q)
+        d, s = self.shaft_rows(Q)
         if Q.shape[0] < 2:
             return None
         S = np.sum(np.abs(np.diff(Q, axis=0)), axis=1)
