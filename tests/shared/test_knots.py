@@ -15,6 +15,7 @@ from shared.knots import (
     crossings_of_projection,
     knot_invariant,
 )
+from tests.curves import open_trefoil, trefoil
 
 TREFOIL = (1, -1, 1)
 FIGURE_EIGHT = (1, -3, 1)
@@ -23,11 +24,6 @@ SQUARE = (1, -2, 3, -2, 1)  # (1 - t + t^2)^2, the square and the granny knot al
 
 def _t(n: int = 300) -> np.ndarray:
     return np.linspace(0.0, 2.0 * np.pi, n, endpoint=False)
-
-
-def trefoil(t: np.ndarray) -> np.ndarray:
-    """The (2, 3) torus knot: its projection along z is the standard three-crossing diagram."""
-    return np.stack([(2 + np.cos(3 * t)) * np.cos(2 * t), (2 + np.cos(3 * t)) * np.sin(2 * t), np.sin(3 * t)], axis=1)
 
 
 def figure_eight(t: np.ndarray) -> np.ndarray:
@@ -103,20 +99,11 @@ def test_a_curve_that_looks_like_a_trefoil_from_above_but_climbs_all_the_way_is_
     assert knot_invariant(curve).alexander == UNKNOT
 
 
-def _open_trefoil(scale: float, tail: float, n: int = 800) -> np.ndarray:
-    """An overhand knot in a thread: the trefoil cut open at (3, 0, 0), both ends led away along +x, apart in y."""
-    eps = 0.02
-    core = trefoil(np.linspace(eps, 2 * np.pi - eps, n)) * scale
-    head = np.linspace([3 * scale + tail, tail / 2, 0.0], core[0], 40, endpoint=False)
-    end = np.linspace(core[-1], [3 * scale + tail, -tail / 2, 0.0], 40)[1:]
-    return np.vstack([head, core, end])
-
-
 @pytest.mark.parametrize("scale", [1.0, 1e-3], ids=["loose", "pulled-tight"])
 def test_an_overhand_knot_in_a_thread_closed_through_the_tissue_is_a_trefoil(scale: float) -> None:
     """A knot pulled tight: a 1 mm core on 50 mm tails (the strands come within microns of each other)."""
     rng = np.random.default_rng(7)
-    thread = _open_trefoil(scale, tail=50 * scale if scale == 1.0 else 0.05)
+    thread = open_trefoil(scale, tail=50 * scale if scale == 1.0 else 0.05)
     thread = thread + rng.normal(scale=1e-3 * scale, size=thread.shape)
     lowest = float(thread[:, 2].min())
     closed = closed_through_tissue(thread, [0.0, 0.0, lowest - 0.1 * scale], [0.0, 0.0, 1.0])
