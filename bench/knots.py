@@ -17,10 +17,24 @@ which warms the fluid worker's compiled kernels, is made before and not counted.
 Own lines: how many placements passed every check, the violations by check, and the service's own split of
 each request (instantiation, checks).
 
-Not printed: the issue's ``knots: S of 100 tied``. Judging a knot needs the suture in the world model (a
-rope that winds, is grasped and pulled tight) executed in lockstep and the knot oracle (``shared/knots.py``)
-on its curve; the world model's thread is a straight elastic string between its two ends, which cannot form
-a knot, so no count of tied knots would mean anything.
+Then, read by a program as well::
+
+    knots: <S> of <n> tied
+    failure: <reason> <count>        (one line per reason)
+
+A placement that passed every check is executed in the world model in lockstep
+(:mod:`services.device_sim.lockstep`), with the thread a rope (``ThreadConfig.model = "rope"``) stitched at the
+place's anchor, its loose end where the assistant's track starts (the task's initial condition: the assistant
+holds it), and judged by :func:`services.device_sim.lockstep.judge_knot`. The world, not the planner, gets each
+placement's calibration error: every robot's mount moved by ``--calibration-mm`` (2 mm: the thesis' 1-3 mm of
+absolute accuracy, 6.2) and turned by ``--calibration-deg`` (0.5 degrees: "usually do not exceed one degree",
+3.3.6) in random directions, and ``--play`` rad of backlash on the instrument joints. A placement the checks
+refused is not executed (a robot never moves on a failed check); its reason is "refused: " and the checks that
+failed. ``--execute-refused K`` executes the first K refused placements in the world anyway, for a line of its
+own on what the open-loop skill would have left (diagnosis only; the count above does not include them).
+
+Not modelled: the needle's strand. The world's rope is one strand from the stitch to the loose end; the
+right gripper's needle end is not in it, so the knot the skill winds is judged on that one strand.
 """
 
 from __future__ import annotations
@@ -37,9 +51,14 @@ import time
 from collections import Counter
 from collections.abc import Sequence
 from pathlib import Path
+from typing import Any
 
 import httpx
 import numpy as np
+
+from services.device_sim.lockstep import JointTrack, KnotVerdict, execute_in_world, judge_knot, perturbed_cell
+from services.device_sim.world import World
+from shared.cell import load_cell, parse_cell
 
 SERVICES = {"device_sim", "robot_gateway", "frontend", "skill_learning", "planner", "fluid_worker"}
 LEARNED_ANCHOR = np.array([0.0, 0.90, 0.0])  # the cell's thread anchor, where the generator ties its knot
@@ -57,9 +76,37 @@ def placements(n: int, radius: float, seed: int) -> list[dict[str, object]]:
     return out
 
 
-def run(n: int, radius: float, seed: int) -> list[str]:
+LEARNED_FORCE = 1.0  # N: the knot task's tightening force (the generator's pull), the judge's lower bound
+
+
+def execute(skill: dict[str, Any], rng: np.random.Generator, args: argparse.Namespace) -> KnotVerdict:
+    """One instantiated skill executed in the world model in lockstep and judged (module docstring)."""
+    arm_of: dict[str, str] = skill["arms"]
+    times = np.asarray(skill["preview_times"], dtype=np.float64)
+    tracks = {p["arm"]: JointTrack.from_preview(times, p["joints"], p["instrument"]) for p in skill["preview"]}
+    tips = {p["arm"]: p["tip"][0] for p in skill["preview"] if p["tip"] is not None}
+    data = load_cell("aramis").model_dump()
+    data["world"]["thread"] = {
+        "model": "rope",
+        "anchor": skill["place"]["anchor"],
+        "free_end": tips[arm_of["assistant"]],
+        "tension_resolution": 0.5,
+    }
+    cell = perturbed_cell(
+        parse_cell(data), rng, translation=args.calibration_mm * 1e-3, rotation_deg=args.calibration_deg
+    )
+    run = execute_in_world(World(cell), tracks, play=args.play)
+    return judge_knot(run, learned_force=LEARNED_FORCE)
+
+
+def run(n: int, radius: float, seed: int, args: argparse.Namespace) -> list[str]:
     from tests.services.skill_learning.skill_setup import learn_knot, learned_starts
     from tests.system import running_system
+
+    rng = np.random.default_rng(seed + 1)
+    outcomes: Counter[str] = Counter()
+    diagnosis: Counter[str] = Counter()
+    refused_run = 0
 
     lines: list[str] = []
     with tempfile.TemporaryDirectory(prefix="aramis-bench-knots-") as tmp:
@@ -84,7 +131,17 @@ def run(n: int, radius: float, seed: int) -> list[str]:
                     skill = r.json()
                     split.append((skill["timing"]["instantiate_s"], skill["timing"]["check_s"]))
                     feasible += bool(skill["feasible"])
-                    checks.update({v["check"] for v in skill["violations"]})
+                    failed = sorted({v["check"] for v in skill["violations"]})
+                    checks.update(failed)
+                    if skill["feasible"]:
+                        verdict = execute(skill, rng, args)
+                        outcomes["tied" if verdict.tied else str(verdict.reason)] += 1
+                    else:
+                        outcomes["refused: " + ",".join(failed)] += 1
+                        if refused_run < args.execute_refused:
+                            refused_run += 1
+                            verdict = execute(skill, rng, args)
+                            diagnosis["tied" if verdict.tied else str(verdict.reason)] += 1
     ms = np.asarray(wall) * 1e3
     lines.append(f"  instantiate: {n} places within {radius * 1e3:g} mm, yaw +-20 deg; {feasible} passed every check")
     lines.append(
@@ -96,7 +153,16 @@ def run(n: int, radius: float, seed: int) -> list[str]:
     lines.append(
         f"  instantiate: median split: instantiation {inst:.0f} ms, planner checks {chk:.0f} ms; max {ms.max():.0f} ms"
     )
+    if refused_run:
+        lines.append(
+            f"  knots: {refused_run} refused placements executed in the world anyway (not counted): "
+            + ", ".join(f"{reason} {k}" for reason, k in sorted(diagnosis.items()))
+        )
     lines.append(f"instantiate: p50 {np.percentile(ms, 50):.0f} ms p99 {np.percentile(ms, 99):.0f} ms")
+    lines.append(f"knots: {outcomes['tied']} of {n} tied")
+    for reason, k in sorted(outcomes.items()):
+        if reason != "tied":
+            lines.append(f"failure: {reason} {k}")
     return lines
 
 
@@ -105,9 +171,13 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--placements", type=int, default=100)
     parser.add_argument("--radius", type=float, default=0.015, help="m about the learned anchor")
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--calibration-mm", type=float, default=2.0, help="mount displacement of each robot, mm")
+    parser.add_argument("--calibration-deg", type=float, default=0.5, help="mount rotation of each robot, degrees")
+    parser.add_argument("--play", type=float, default=0.01, help="backlash of the instrument joints, rad")
+    parser.add_argument("--execute-refused", type=int, default=0, help="execute this many refused ones anyway")
     args = parser.parse_args(argv)
     with one_thread():
-        out = run(args.placements, args.radius, args.seed)
+        out = run(args.placements, args.radius, args.seed, args)
     for line in out:
         print(line)
     return 0

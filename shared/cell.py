@@ -469,6 +469,26 @@ class ThreadConfig(_Model):
     length: float = Field(default=0.12, gt=0, description="anchor to free end, m")
     stiffness: float = Field(default=400.0, gt=0, description="axial stiffness when taut, N/m")
     capture_radius: float = Field(default=0.004, gt=0, description="a closing gripper this close grasps it, m")
+    model: Literal["string", "rope"] = Field(
+        default="string",
+        description="string: a straight elastic string between its ends; rope: a chain of particles that can be "
+        "knotted (services.device_sim.suture)",
+    )
+    segment: float = Field(default=1e-3, gt=0, description="rope: rest length of a segment, m")
+    radius: float = Field(default=0.15e-3, gt=0, description="rope: half the thread's thickness, m")
+    axial_stiffness: float = Field(default=100.0, gt=0, description="rope: EA, N")
+    breaking_force: float = Field(default=10.0, gt=0, description="rope: the pull that breaks it, N")
+    tension_resolution: float = Field(
+        default=0.5,
+        gt=0,
+        description="rope: a jaw moves at most this tension's worth of strain per substep, N (finer costs CPU)",
+    )
+
+    @model_validator(mode="after")
+    def _thinner_than_a_segment(self) -> Self:
+        if self.model == "rope" and not 2.0 * self.radius < self.segment:
+            raise ValueError(f"radius: the rope's thickness {2 * self.radius} m must be below its segment length")
+        return self
 
 
 class WorldConfig(_Model):

@@ -15,11 +15,13 @@ Each substep of length ``h``:
    their targets, at the substep's fraction.
 2. **Project**, in this order, each constraint once (Gauss-Seidel):
 
+   * *bending*, particle ``i``: ``C = |p_i+1 - p_i-1| - 2 l``, compliance ``1 / bending`` (N/m), projected only
+     while ``C < 0``: the distance of the neighbours, which only ever pushes towards straight (a suture's
+     bending is weak; this stands in for the rod's curvature energy, to first order in the angle). As an
+     equality it would shorten a stretched thread: a taut one buckled 1.5 mm sideways under it. Projected
+     before the stretch, which it would otherwise leave strained at the end of the substep;
    * *stretch*, segment ``i``: ``C = |p_i+1 - p_i| - l``, compliance ``segment / EA`` (the thread's axial
-     stiffness ``EA`` in N);
-   * *bending*, particle ``i``: ``C = |p_i+1 - p_i-1| - 2 l``, compliance ``1 / bending`` (N/m): the distance of
-     the neighbours, which only ever pulls towards straight (a suture's bending is weak; this stands in for the
-     rod's curvature energy, to first order in the angle);
+     stiffness ``EA`` in N), swept from alternate ends in alternate substeps;
    * *self-contact*, segments ``a`` and ``b`` more than one apart (they share no particle): the closest points of
      the two segments must be ``2 r`` apart (``r`` the thread's radius), moved along their separation and shared
      by the four particles' inverse masses times their barycentric weights; where the segments already cross
@@ -28,7 +30,11 @@ Each substep of length ``h``:
    * *contact with a capsule* (an instrument's shaft or a jaw: an axis segment and a radius): a particle inside
      is moved out to ``R + r`` from the axis;
    * *contact with the tissue* (a plane with an outward normal): a particle below ``r`` is lifted to ``r``.
-3. ``v = (p - x) / h``, ``x = p``.
+3. ``v = (p - x) / h``, ``x = p``. Choice: the velocity keeps what the projections did, contacts included. Capping
+   it (0.5 m/s tried, against a contact's push that would throw the thread) let a taut thread sag 1.2 mm under
+   its own weight at 2 N, where the physics says 0.1 um: the velocities the projections leave carry the support
+   against gravity from substep to substep. The jaws move continuously (the gateway's speed limits), so a push
+   stays small.
 
 The *tension*: the thread between two held particles (the tissue's pin, a jaw) is a *span*; its tension is
 ``EA`` times its stretch (its length over its rest length, less one; 0 when slack), and every segment of the span
@@ -66,6 +72,7 @@ from __future__ import annotations
 
 import itertools
 import math
+from collections.abc import Mapping
 from dataclasses import dataclass
 
 import numpy as np
@@ -265,7 +272,10 @@ def _substep(  # type: ignore[no-untyped-def]
             length = math.sqrt(dx * dx + dy * dy + dz * dz)
             if length < 1e-15:
                 continue
-            dl = -(length - (rest[i - 1] + rest[i])) / (wi + at_b) / length
+            c = length - (rest[i - 1] + rest[i])
+            if c >= 0.0:
+                continue  # straight (or stretched): bending has nothing to undo, and must not shorten it
+            dl = -c / (wi + at_b) / length
             p[i - 1, 0] -= w[i - 1] * dl * dx
             p[i - 1, 1] -= w[i - 1] * dl * dy
             p[i - 1, 2] -= w[i - 1] * dl * dz
@@ -584,7 +594,7 @@ class Suture:
         self,
         dt: float,
         *,
-        grasped: dict[int, npt.ArrayLike] | None = None,
+        grasped: Mapping[int, npt.ArrayLike] | None = None,
         capsules: list[tuple[npt.ArrayLike, npt.ArrayLike, float]] | None = None,
         tissue: tuple[npt.ArrayLike, npt.ArrayLike] | None = None,
     ) -> None:

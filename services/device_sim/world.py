@@ -69,6 +69,28 @@ Choices made here:
   feels the reaction, which is not modelled. The thread's own mass, its bending and its
   contact with the tissue are neglected.
 
+The thread as a rope (``ThreadConfig.model = "rope"``)
+----------------------------------------------------
+With ``model = "rope"`` the thread is :class:`services.device_sim.suture.Suture`, a chain of particles that can be
+knotted, instead of the string above (the string stays the default: the force path's tests and the live cell's
+CPU were measured on it). At rest it lies on the tissue from the anchor (particle 0, pinned: the stitch) to the
+free end, in a U where it is longer than the ends are apart. Every update:
+
+* a gripper that closes within ``capture_radius`` of a particle grasps the nearest one (the stitch's excepted):
+  anywhere along the thread, not only at its ends, since winding and pulling through need the middle; opening
+  releases it, and a gripper closing on a particle another one holds takes it over;
+* the rope steps ``dt`` (at most ``ROPE_MAX_STEP``) with the grasped particles moved to their tips, against every
+  posed instrument's shaft (a capsule from the flange F to V, ``collision.shaft_diameter`` thick) and its jaw (V
+  to the tip) where that jaw is closed and holds nothing (an open jaw has the thread between its fingers, a
+  holding one inside them), and against the tissue plane; gravity is ``-9.81 m/s^2`` along frame 0's y;
+* each holding tip is pulled by the rope's segments at its particle with their tension (the span's, module
+  docstring of the suture), towards their other ends: the thread force of the gauges and :meth:`World.forces`.
+
+``state()["thread"]`` then adds the particles (``points``), ``broken`` and which arm holds which particle
+(``held``); ``holding`` of an arm is ``"free"`` at the free end and ``"thread"`` between the ends. The rope's cost
+follows the jaws' travel (``tension_resolution``; 0.5 N in the live cell: about 40 substeps for a jaw at 20 mm/s
+at 100 updates a second).
+
 Port (the body wall)
 --------------------
 Each instrument passes its port (thesis 3.3.4), a point P of the body wall. The wall is an
@@ -123,7 +145,8 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike
 
-from shared.cell import CellConfig, ForceSensorConfig, arm_kinematics
+from services.device_sim.suture import Suture, SutureParams
+from shared.cell import CellConfig, ForceSensorConfig, ThreadConfig, arm_kinematics
 from shared.errors import ConfigError, InvalidInput
 from shared.kinematics.chain import ArmKinematics
 from shared.kinematics.compiled import ArmPoses
@@ -136,6 +159,12 @@ __all__ = ["FRICTION_SPEED", "JAW_CLOSED", "THREAD_ENDS", "World"]
 JAW_CLOSED = 0.05
 #: Tangential speed of the friction regularisation ``v_s``, m/s: at 10 v_s friction reaches 99.5 % of mu N.
 FRICTION_SPEED = 1e-3
+#: Frame 0's up (thesis 3.3.3: Coin orientation, y up); the rope's gravity points the other way.
+UP = np.array([0.0, 1.0, 0.0])
+GRAVITY = 9.81
+#: The longest time one update steps the rope, s: after a stall the thread catches up at this pace instead of
+#: taking one step as long as the stall.
+ROPE_MAX_STEP = 0.05
 #: Names of the thread's ends, in the order of :attr:`World.thread_ends`.
 THREAD_ENDS: tuple[str, str] = ("anchor", "free")
 
@@ -159,7 +188,8 @@ class _Arm:
     velocity: FloatArray = field(default_factory=lambda: np.zeros(3))
     jaw_tips: FloatArray = field(default_factory=lambda: np.zeros((2, 3)))
     closed: bool = False
-    holding: int | None = None  # index into THREAD_ENDS
+    holding: int | None = None  # index into THREAD_ENDS (string), or the held particle (rope)
+    shaft_radius: float = 0.004  # the instrument's tube (collision.shaft_diameter / 2), m: what a rope wraps
     depth: float = 0.0
     contact: bool = False
     f_contact: FloatArray = field(default_factory=lambda: np.zeros(3))
@@ -226,6 +256,7 @@ class World:
                 sensor=cfg.instrument.force_sensor,
                 gripper=cfg.instrument.jaw_limits[1] > JAW_CLOSED,
                 reach=kin.instrument.shaft_length + kin.instrument.wrist_length + kin.instrument.jaw_length,
+                shaft_radius=0.5 * cfg.collision.shaft_diameter,
             )
             if cfg.instrument.drive_node is None:
                 arm.has_joints = True  # nothing drives its joints: they stay at zero
@@ -257,7 +288,48 @@ class World:
         if thread is not None:
             self.thread_ends[0] = thread.anchor
             self.thread_ends[1] = thread.free_end
+        #: The thread as a particle chain (``ThreadConfig.model == "rope"``), else None.
+        self.rope: Suture | None = None
+        if thread is not None and thread.model == "rope":
+            self.rope = self._lay_rope(thread)
         self._t: float | None = None
+
+    def _lay_rope(self, thread: ThreadConfig) -> Suture:
+        """The rope at rest: from its stitch (the anchor, pinned) to its free end, on the tissue.
+
+        Where the thread is longer than the ends are apart it lies in a U: out from the anchor, across and back
+        to the free end, both legs at right angles to the ends' line in the tissue plane (a straight thread
+        longer than the gap would have to overlap itself)."""
+        anchor = np.asarray(thread.anchor, dtype=np.float64)
+        free = np.asarray(thread.free_end, dtype=np.float64)
+        gap = free - anchor
+        d = float(np.linalg.norm(gap))
+        normal = self._n if self._tissue is not None else UP
+        if d < 1e-9:
+            raise ConfigError("world.thread: the anchor and the free end coincide", field="world.thread.free_end")
+        u = gap / d
+        if thread.length <= d:
+            curve = np.stack([anchor, anchor + thread.length * u])
+        else:
+            side = np.cross(normal, u)
+            side /= float(np.linalg.norm(side))
+            leg = 0.5 * (thread.length - d)
+            curve = np.stack([anchor, anchor + leg * side, free + leg * side, free])
+        lift = thread.radius * normal  # lying on the tissue, not in it
+        try:
+            params = SutureParams(
+                segment=thread.segment,
+                radius=thread.radius,
+                axial_stiffness=thread.axial_stiffness,
+                breaking_force=thread.breaking_force,
+                tension_resolution=thread.tension_resolution,
+                gravity=(0.0, -GRAVITY, 0.0),
+            )
+        except InvalidInput as exc:
+            raise ConfigError(f"world.thread: {exc.message}", field=f"world.thread.{exc.field}") from exc
+        rope = Suture(curve + lift, params)
+        rope.pin(0)  # the stitch holds it where it leaves the tissue
+        return rope
 
     # ------------------------------------------------------------------ update
 
@@ -297,8 +369,11 @@ class World:
         self._t = t
 
         self._forward(dt)
-        self._grip()
-        self._thread_forces()
+        if self.rope is None:
+            self._grip()
+            self._thread_forces()
+        else:
+            self._rope_update(dt)
         for arm in self._arms.values():
             self._contact(arm)
             np.add(arm.f_contact, arm.f_thread, out=arm.force)
@@ -439,6 +514,65 @@ class World:
             if holder is not None:
                 self._arms[holder].f_thread[:] = (sign * self._tension) * u
 
+    # ------------------------------------------------------------------ the rope
+
+    def _rope_update(self, dt: float | None) -> None:
+        """Grasp and release, step the rope with the jaws and the instruments' shafts, and its forces on the tips."""
+        rope = self.rope
+        assert rope is not None and self._thread is not None
+        last = len(rope.x) - 1
+        closing: list[_Arm] = []
+        for arm in self._arms.values():
+            if not (arm.posed and arm.gripper):
+                continue
+            closed = bool(arm.joints[3] < JAW_CLOSED)
+            if arm.closed and not closed and arm.holding is not None:
+                rope.release(arm.holding)
+                arm.holding = None
+            elif closed and not arm.closed:
+                closing.append(arm)
+            arm.closed = closed
+        for arm in closing:
+            i, dist = rope.nearest(arm.tip)
+            if i == 0:  # the stitch holds that one: the next one along
+                i, dist = 1, float(np.linalg.norm(rope.x[1] - arm.tip))
+            if dist > self._thread.capture_radius:
+                continue
+            for other in self._arms.values():
+                if other.holding == i:
+                    other.holding = None  # handover: the other gripper stays closed, empty
+            rope.grasp(i)
+            arm.holding = i
+        if dt is not None and dt > 0.0:
+            grasped = {arm.holding: arm.tip for arm in self._arms.values() if arm.holding is not None}
+            capsules: list[tuple[ArrayLike, ArrayLike, float]] = []
+            for arm in self._arms.values():
+                if not arm.posed:
+                    continue
+                V = arm.T_0_V[:3, 3]
+                capsules.append((arm.T_0_F[:3, 3], V, arm.shaft_radius))
+                # a holding jaw has the thread inside it, an open one between its fingers
+                if arm.holding is None and (arm.closed or not arm.gripper):
+                    capsules.append((V, arm.tip, arm.shaft_radius))
+            tissue = (self._p, self._n) if self._tissue is not None else None
+            rope.step(min(dt, ROPE_MAX_STEP), grasped=grasped, capsules=capsules, tissue=tissue)
+        self.thread_ends[0] = rope.x[0]
+        self.thread_ends[1] = rope.x[last]
+        self._holder = [None, None]
+        self._tension = rope.pull_tension()
+        for arm in self._arms.values():
+            arm.f_thread[:] = 0.0
+            held = arm.holding
+            if held is None:
+                continue
+            if held == last:
+                self._holder[1] = arm.name
+            # each segment at the held particle pulls the tip towards its other end with its tension
+            for seg, far in ((held - 1, held - 1), (held, held + 1)):
+                if 0 <= seg < last and rope.tension[seg] > 0.0:
+                    u = rope.x[far] - rope.x[held]
+                    arm.f_thread += rope.tension[seg] * u / float(np.linalg.norm(u))
+
     # ------------------------------------------------------------------ tissue
 
     def _contact(self, arm: _Arm) -> None:
@@ -518,7 +652,7 @@ class World:
                 "jaw_tips": [_vec(p) for p in arm.jaw_tips] if arm.posed else None,
                 "jaw": float(arm.joints[3]) if arm.has_joints else None,
                 "gripper": None if not arm.gripper else ("closed" if arm.closed else "open"),
-                "holding": None if arm.holding is None else THREAD_ENDS[arm.holding],
+                "holding": self._holding(arm),
                 "contact": arm.contact,
                 "depth": arm.depth,
                 "force": _vec(arm.force),
@@ -544,5 +678,19 @@ class World:
                 "distance": dist,
                 "taut": dist > self._thread.length,
                 "tension": self._tension,
+                "model": self._thread.model,
             }
+            if self.rope is not None:
+                out["thread"]["taut"] = self._tension > 0.0
+                out["thread"]["points"] = self.rope.x.tolist()
+                out["thread"]["broken"] = self.rope.broken
+                out["thread"]["held"] = {a.name: a.holding for a in self._arms.values() if a.holding is not None}
         return out
+
+    def _holding(self, arm: _Arm) -> str | None:
+        """What the arm holds: an end's name, or "thread" for a rope held between its ends."""
+        if arm.holding is None:
+            return None
+        if self.rope is None:
+            return THREAD_ENDS[arm.holding]
+        return "free" if arm.holding == len(self.rope.x) - 1 else "thread"

@@ -16,7 +16,7 @@ import pytest
 
 from services.device_sim.world import FRICTION_SPEED, JAW_CLOSED, World
 from shared.cell import CellConfig, arm_kinematics, home_postures, load_cell, parse_cell
-from shared.errors import InvalidInput
+from shared.errors import ConfigError, InvalidInput
 from shared.kinematics.chain import (
     arm_joints_from_instrument_pose,
     flange_pose_from_arm_joints,
@@ -468,3 +468,115 @@ def test_the_port_stiffness_comes_from_the_cell_file() -> None:
     w = World(cell)
     w.update(0.0, {"arm3": q}, {"arm3": np.zeros(4)})
     assert np.allclose(w.port_force("arm3"), -250.0 * 0.004 * u, atol=1e-6)
+
+
+# -- the thread as a rope (ThreadConfig.model = "rope": services.device_sim.suture) ---------------------------------
+
+
+def _rope_cell(**thread: Any) -> CellConfig:
+    return _cell({"thread": {"model": "rope", "tension_resolution": 0.05, **thread}})
+
+
+def _move(d: _Driver, t0: float, steps: int, dt: float = 0.005, **paths: Any) -> float:
+    """Each arm's tip (and jaw) from a function of the fraction 0..1 through ``steps`` updates; the end time."""
+    t = t0
+    for k in range(1, steps + 1):
+        t = t0 + k * dt
+        d.at(t, **{arm: path(k / steps) for arm, path in paths.items()})
+    return t
+
+
+def test_a_rope_lies_on_the_tissue_from_its_stitch_and_is_grasped_where_the_jaw_closes() -> None:
+    d = _Driver(_rope_cell())
+    rope = d.world.rope
+    assert rope is not None
+    assert rope.length == pytest.approx(0.12, rel=1e-9)
+    np.testing.assert_allclose(rope.x[0], ANCHOR + rope.params.radius * UP, atol=1e-12)  # the stitch
+    np.testing.assert_allclose(rope.x[-1], FREE_END + rope.params.radius * UP, atol=1e-12)
+    middle = rope.x[60].copy()  # the U's far side, 50 mm from the ends' line
+    grasp = middle + 0.002 * UP
+    d.at(0.0, arm2=(grasp, OPEN))
+    d.at(0.01, arm2=(grasp, 0.0))
+    s = _state(d.world)
+    assert s["arms"]["arm2"]["holding"] == "thread" and s["thread"]["held"] == {"arm2": 60}
+    assert s["thread"]["model"] == "rope" and len(s["thread"]["points"]) == len(rope.x)
+    lifted = middle + 0.03 * UP
+    _move(d, 0.01, 20, arm2=lambda f: (grasp + f * (lifted - grasp), 0.0))
+    np.testing.assert_allclose(rope.x[60], lifted, atol=1e-9)  # it follows the jaw
+    np.testing.assert_allclose(rope.x[0], ANCHOR + rope.params.radius * UP, atol=1e-12)  # the stitch holds
+    # slack: what it pulls is the solver's residual and the thread's weight (2 mg), under 10 mN
+    assert rope.pull_tension() < 0.01 and np.linalg.norm(d.world.forces()["arm2"]) < 0.01
+
+
+def test_a_rope_pulled_taut_from_its_stitch_pulls_the_jaw_back_and_breaks_at_its_strength() -> None:
+    # The stitch 50 mm ahead of the free end, away from arm1's port: the thread leaves the jaw the way it
+    # points, clear of the instrument (a thread bent round the wrist would be longer than the straight line).
+    ahead = FREE_END - arm_kinematics(ARAMIS, "arm1").port
+    ahead -= (ahead @ UP) * UP
+    ahead /= np.linalg.norm(ahead)
+    anchor = FREE_END + 0.05 * ahead
+    d = _Driver(_rope_cell(length=0.05, anchor=list(anchor), free_end=list(FREE_END), breaking_force=3.0))
+    rope = d.world.rope
+    assert rope is not None
+    stitch = rope.x[0].copy()
+    grasp = FREE_END + 0.002 * UP
+    d.at(0.0, arm1=(grasp, OPEN))
+    d.at(0.01, arm1=(grasp, 0.0))
+    assert _state(d.world)["arms"]["arm1"]["holding"] == "free"
+    # straight from the stitch, then 1 mm longer than the thread (2 %: EA 100 N * 0.02 = 2 N)
+    u = (grasp - stitch) / np.linalg.norm(grasp - stitch)
+    taut = stitch + 0.051 * u
+    t = _move(d, 0.01, 60, arm1=lambda f: (grasp + f * (taut - grasp), 0.0))
+    t = _move(d, t, 20, arm1=lambda f: (taut, 0.0))
+    expected = rope.params.axial_stiffness * (np.linalg.norm(taut - stitch) - rope.length) / rope.length
+    s = _state(d.world)
+    assert s["thread"]["tension"] == pytest.approx(expected, rel=0.05) and s["thread"]["taut"] is True
+    f = d.world.forces()["arm1"]
+    assert np.linalg.norm(f) == pytest.approx(expected, rel=0.05)
+    assert float(f @ -u) / np.linalg.norm(f) > math.cos(math.radians(3))  # towards the stitch
+    # on to 2 mm longer: 4 N against a 3 N strength
+    far = stitch + 0.052 * u
+    _move(d, t, 40, arm1=lambda f: (taut + f * (far - taut), 0.0))
+    s = _state(d.world)
+    assert s["thread"]["broken"] is True
+    assert s["thread"]["tension"] == 0.0 and np.allclose(d.world.forces()["arm1"], 0.0, atol=1e-9)
+
+
+def test_a_closed_jaw_pressed_onto_the_rope_pushes_it_aside_and_an_open_one_lets_go() -> None:
+    d = _Driver(_rope_cell())
+    rope = d.world.rope
+    assert rope is not None
+    spot = rope.x[30].copy()  # on the U's first leg
+    above = spot + 0.02 * UP
+    down = spot + 0.0005 * UP
+    t = _move(d, 0.0, 40, arm1=lambda f: (above + f * (down - above), 0.0))  # closed from the start: no grasp
+    assert _state(d.world)["arms"]["arm1"]["holding"] is None
+    arm = d.world._arms["arm1"]
+    V, tip = arm.T_0_V[:3, 3], arm.tip
+    axis = (tip - V) / np.linalg.norm(tip - V)
+    rel = rope.x - V
+    along = np.clip(rel @ axis, 0.0, np.linalg.norm(tip - V))
+    dist = np.linalg.norm(rel - along[:, None] * axis, axis=1)
+    assert dist.min() > arm.shaft_radius + rope.params.radius - 1e-4  # out of the jaw, however it was pressed
+    assert np.linalg.norm(rope.x[30] - spot) > 2e-3  # pushed aside
+    # the jaw opens above the rope, closes on it, lifts it and opens again: the rope falls back to the tissue
+    t = _move(d, t, 40, arm1=lambda f: (down + f * (above - down), 0.0))  # up again, away from it
+    grip = rope.x[45] + 0.002 * UP
+    t = _move(d, t, 40, arm1=lambda f: (above + f * (grip + 0.02 * UP - above), 0.0))
+    t = _move(d, t, 20, arm1=lambda f: (grip + 0.02 * UP * (1 - f), OPEN))
+    d.at(t + 0.005, arm1=(grip, 0.0))
+    held = d.world.state()["thread"]["held"]
+    assert set(held) == {"arm1"} and abs(held["arm1"] - 45) <= 1  # where the jaw closed (the rope settles)
+    i = held["arm1"]
+    t = _move(d, t + 0.005, 20, arm1=lambda f: (grip + 0.02 * f * UP, 0.0))
+    d.at(t + 0.005, arm1=(grip + 0.02 * UP, OPEN))
+    assert d.world.state()["thread"]["held"] == {}
+    _move(d, t + 0.005, 100, dt=0.01, arm1=lambda f: (grip + 0.02 * UP, OPEN))
+    # fell back from 22 mm onto the tissue, or onto a strand lying on it (the press laid them side by side)
+    assert float(rope.x[i] @ UP) < SURFACE_Y + 4 * rope.params.radius
+
+
+def test_a_rope_thicker_than_its_segments_is_refused_in_the_cell_file() -> None:
+    with pytest.raises(ConfigError) as e:
+        _rope_cell(radius=0.6e-3)
+    assert "radius" in str(e.value)

@@ -1,0 +1,185 @@
+"""A planned motion executed in the world model in lockstep, and the knot it leaves judged (issue 18; thesis 5.8, 6.2).
+
+The real-time path (gateway, sockets, simulated controllers) runs at the wall clock; a hundred placements of a
+knot would take half an hour that way. Here the world model alone is stepped through the planner's joint samples
+as fast as it computes, with the same kinematics and the same rope (:mod:`services.device_sim.world`,
+:mod:`services.device_sim.suture`): what the controllers would follow is what the world gets, without their lag.
+
+Calibration error and instrument play (thesis 6.2: the failures of 5 of 15 knots) are applied to the *world*
+only, never to the planner's model: :func:`perturbed_cell` moves each robot's mount by a translation and a
+rotation of the given sizes in random directions, and ``play`` adds to each instrument joint an offset that
+stays until that joint reverses (a backlash: the joint lags its command by up to ``play`` on every reversal).
+
+The judge (:func:`judge_knot`) decides by topology, then by what a surgeon checks:
+
+1. the thread is not broken;
+2. its curve, closed through the tissue (:func:`shared.knots.closed_through_tissue`), is knotted
+   (:func:`shared.knots.knot_invariant`);
+3. it was tightened: the largest pull of the run reached the learned force (between it and the breaking force,
+   which 1. already bounds);
+4. the loose end is held by a gripper at the end (it was pulled through and not dropped).
+
+The first failing check is the reason.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+from dataclasses import dataclass
+
+import numpy as np
+import numpy.typing as npt
+
+from services.device_sim.world import World
+from shared.cell import CellConfig, parse_cell
+from shared.errors import InvalidInput
+from shared.kinematics.transforms import (
+    FloatArray,
+    euler_zyx_from_matrix,
+    matrix_from_axis_angle,
+    matrix_from_euler_zyx,
+)
+from shared.knots import KnotInvariant, closed_through_tissue, knot_invariant
+
+__all__ = ["JointTrack", "KnotVerdict", "LockstepRun", "execute_in_world", "judge_knot", "perturbed_cell"]
+
+
+@dataclass(frozen=True)
+class JointTrack:
+    """One arm's planned motion: ``times`` (K,) s, robot joints ``q`` (K, 6) and instrument joints ``inst`` (K, 4)
+    (roll, wrist, yaw, jaw) rad, or None for an instrument without drives."""
+
+    times: FloatArray
+    q: FloatArray
+    inst: FloatArray | None
+
+    def __post_init__(self) -> None:
+        k = self.times.shape[0]
+        if self.times.ndim != 1 or k < 1 or not np.all(np.diff(self.times) > 0.0):
+            raise InvalidInput("times must be a rising (K,) array", field="times")
+        if self.q.shape != (k, 6):
+            raise InvalidInput(f"q must have shape ({k}, 6), got {self.q.shape}", field="q")
+        if self.inst is not None and self.inst.shape != (k, 4):
+            raise InvalidInput(f"inst must have shape ({k}, 4), got {self.inst.shape}", field="inst")
+
+    @classmethod
+    def from_preview(cls, times: npt.ArrayLike, joints: npt.ArrayLike, instrument: npt.ArrayLike | None) -> JointTrack:
+        """From the planner's preview of one arm (``PlanOut.preview``)."""
+        inst = None if instrument is None else np.asarray(instrument, dtype=np.float64)
+        return cls(np.asarray(times, dtype=np.float64), np.asarray(joints, dtype=np.float64), inst)
+
+    def at(self, t: float) -> tuple[FloatArray, FloatArray | None]:
+        """The joints at ``t``, linear between samples, held before the first and after the last."""
+        q = np.array([np.interp(t, self.times, self.q[:, j]) for j in range(6)])
+        if self.inst is None:
+            return q, None
+        return q, np.array([np.interp(t, self.times, self.inst[:, j]) for j in range(4)])
+
+
+@dataclass
+class LockstepRun:
+    """What :func:`execute_in_world` left: the world at the end and the run's largest pull on the thread, N."""
+
+    world: World
+    max_pull: float
+    duration: float
+
+
+def perturbed_cell(
+    cell: CellConfig, rng: np.random.Generator, *, translation: float, rotation_deg: float
+) -> CellConfig:
+    """``cell`` with each robot's mount moved by ``translation`` m and turned by ``rotation_deg`` degrees, each
+    in a random direction (the calibration error of the arms' bases: module docstring)."""
+    data = cell.model_dump()
+    for arm in data["arms"]:
+        mount = arm["mount"]
+        d = rng.normal(size=3)
+        mount["position"] = (np.asarray(mount["position"]) + translation * d / np.linalg.norm(d)).tolist()
+        axis = rng.normal(size=3)
+        turn = matrix_from_axis_angle(axis / np.linalg.norm(axis), math.radians(rotation_deg))
+        R = turn @ matrix_from_euler_zyx(*mount["euler_zyx"])
+        mount["euler_zyx"] = [float(a) for a in euler_zyx_from_matrix(R)]
+    return parse_cell(data)
+
+
+class _Backlash:
+    """Per-joint play: the output lags the input by up to ``play`` after each reversal (module docstring)."""
+
+    def __init__(self, play: float) -> None:
+        self.play = play
+        self.out: FloatArray | None = None
+
+    def __call__(self, x: FloatArray) -> FloatArray:
+        if self.out is None:
+            self.out = x.copy()
+        else:
+            # the output moves only when the input leaves the band of width ``play`` about it
+            self.out = np.clip(self.out, x - self.play, x + self.play)
+        return self.out.copy()
+
+
+def execute_in_world(
+    world: World,
+    tracks: Mapping[str, JointTrack],
+    *,
+    dt: float = 2e-3,
+    play: float = 0.0,
+    settle: float = 0.2,
+) -> LockstepRun:
+    """Step ``world`` through ``tracks`` every ``dt`` s from their first time to their last, then ``settle`` s
+    holding the last samples; instrument joints through ``play`` rad of backlash (module docstring). A jaw closed
+    at the first update within the capture radius of the thread holds it from the start (the world counts the first
+    update as closing): the task's initial condition "holds the thread end"."""
+    if not tracks:
+        raise InvalidInput("no tracks to execute", field="tracks")
+    if not (dt > 0.0 and math.isfinite(dt)):
+        raise InvalidInput(f"dt must be a positive number, got {dt!r}", field="dt")
+    t0 = min(float(tr.times[0]) for tr in tracks.values())
+    t1 = max(float(tr.times[-1]) for tr in tracks.values()) + settle
+    lash = {name: _Backlash(play) for name in tracks}
+    max_pull = 0.0
+    steps = math.ceil((t1 - t0) / dt)
+    for k in range(steps + 1):
+        t = t0 + k * dt
+        arm_joints: dict[str, FloatArray] = {}
+        inst_joints: dict[str, FloatArray] = {}
+        for name, track in tracks.items():
+            q, inst = track.at(t)
+            arm_joints[name] = q
+            if inst is not None:
+                inst_joints[name] = lash[name](inst) if play > 0.0 else inst
+        world.update(t - t0, arm_joints, inst_joints)
+        if world.rope is not None:
+            max_pull = max(max_pull, world.rope.pull_tension())
+    return LockstepRun(world=world, max_pull=max_pull, duration=t1 - t0)
+
+
+@dataclass(frozen=True)
+class KnotVerdict:
+    """The judge's answer: ``tied``, else the first ``reason`` that failed; the invariant when one was taken."""
+
+    tied: bool
+    reason: str | None
+    invariant: KnotInvariant | None
+
+
+def judge_knot(run: LockstepRun, *, learned_force: float) -> KnotVerdict:
+    """Whether ``run`` left a tied knot (module docstring: the checks in order)."""
+    world = run.world
+    rope = world.rope
+    if rope is None:
+        raise InvalidInput("the world's thread is not a rope: no knot can be judged", field="world.thread.model")
+    if rope.broken:
+        return KnotVerdict(False, "thread broken", None)
+    state = world.state()
+    tissue = state["tissue"]
+    point, normal = (tissue["point"], tissue["normal"]) if tissue is not None else (rope.x[0], [0.0, 1.0, 0.0])
+    invariant = knot_invariant(closed_through_tissue(rope.x, point, normal))
+    if not invariant.knotted:
+        return KnotVerdict(False, "no knot", invariant)
+    if run.max_pull < learned_force:
+        return KnotVerdict(False, "not tightened", invariant)
+    if state["thread"]["holders"]["free"] is None:
+        return KnotVerdict(False, "loose end not held", invariant)
+    return KnotVerdict(True, None, invariant)
