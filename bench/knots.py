@@ -33,8 +33,8 @@ refused is not executed (a robot never moves on a failed check); its reason is "
 failed. ``--execute-refused K`` executes the first K refused placements in the world anyway, for a line of its
 own on what the open-loop skill would have left (diagnosis only; the count above does not include them).
 
-Not modelled: the needle's strand. The world's rope is one strand from the stitch to the loose end; the
-right gripper's needle end is not in it, so the knot the skill winds is judged on that one strand.
+The rope runs from the needle (in the right gripper at its start) through the stitch at the anchor to the loose
+end (in the assistant's); a knot or a throw of its two strands counts (the judge's module docstring).
 """
 
 from __future__ import annotations
@@ -77,6 +77,7 @@ def placements(n: int, radius: float, seed: int) -> list[dict[str, object]]:
 
 
 LEARNED_FORCE = 1.0  # N: the knot task's tightening force (the generator's pull), the judge's lower bound
+NEEDLE_STRAND = 0.08  # m: the needle's strand, from the stitch to the needle in the right gripper
 
 
 def execute(skill: dict[str, Any], rng: np.random.Generator, args: argparse.Namespace) -> KnotVerdict:
@@ -84,12 +85,21 @@ def execute(skill: dict[str, Any], rng: np.random.Generator, args: argparse.Name
     arm_of: dict[str, str] = skill["arms"]
     times = np.asarray(skill["preview_times"], dtype=np.float64)
     tracks = {p["arm"]: JointTrack.from_preview(times, p["joints"], p["instrument"]) for p in skill["preview"]}
-    tips = {p["arm"]: p["tip"][0] for p in skill["preview"] if p["tip"] is not None}
     data = load_cell("aramis").model_dump()
+    # the jaws' ends at the start, as the world has them (the planner's "tip" is V, jaw_length behind them)
+    first = World(parse_cell(data))
+    first.update(
+        0.0,
+        {name: tr.at(float(times[0]))[0] for name, tr in tracks.items()},
+        {name: inst for name, tr in tracks.items() if (inst := tr.at(float(times[0]))[1]) is not None},
+    )
+    tips = {name: arm["tip"] for name, arm in first.state()["arms"].items() if arm["tip"] is not None}
     data["world"]["thread"] = {
         "model": "rope",
         "anchor": skill["place"]["anchor"],
-        "free_end": tips[arm_of["assistant"]],
+        "free_end": tips[arm_of["assistant"]],  # the assistant holds the loose end
+        "needle_end": tips[arm_of["right"]],  # the right gripper holds the needle
+        "needle_length": NEEDLE_STRAND,
         "tension_resolution": 0.5,
     }
     cell = perturbed_cell(

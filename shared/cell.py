@@ -474,6 +474,15 @@ class ThreadConfig(_Model):
         description="string: a straight elastic string between its ends; rope: a chain of particles that can be "
         "knotted (services.device_sim.suture)",
     )
+    needle_end: Vec3 | None = Field(
+        default=None,
+        description="rope: where the needle's strand ends (the needle, held by a gripper); none: one strand only",
+    )
+    needle_length: float = Field(default=0.1, gt=0, description="rope: the needle's strand, stitch to needle, m")
+    stitch_width: float = Field(
+        default=0.005, gt=0, description="rope with a needle's strand: the stitch's exits apart, about the anchor, m"
+    )
+    stitch_depth: float = Field(default=0.002, gt=0, description="rope with a needle's strand: under the tissue, m")
     segment: float = Field(default=1e-3, gt=0, description="rope: rest length of a segment, m")
     radius: float = Field(default=0.15e-3, gt=0, description="rope: half the thread's thickness, m")
     axial_stiffness: float = Field(default=100.0, gt=0, description="rope: EA, N")

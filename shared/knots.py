@@ -63,6 +63,8 @@ __all__ = [
     "closed_through_tissue",
     "crossings_of_projection",
     "knot_invariant",
+    "linking_number",
+    "strands_closed_through_tissue",
 ]
 
 #: The Alexander polynomial of the unknot, normalized as :func:`knot_invariant` normalizes.
@@ -350,3 +352,58 @@ def knot_invariant(closed: npt.ArrayLike, *, tries: int = 4, seed: int = 0) -> K
         crossings=len(best),
         direction=(float(d[0]), float(d[1]), float(d[2])),
     )
+
+
+# -- a throw: the two strands of a stitch linked ----------------------------------------------------------------
+
+
+def strands_closed_through_tissue(
+    thread: npt.ArrayLike, exits: tuple[int, int], tissue_point: npt.ArrayLike, normal: npt.ArrayLike
+) -> tuple[FloatArray, FloatArray]:
+    """The two strands of a stitched thread, each closed through the tissue on its own.
+
+    thread : (N, 3) from one end through the stitch to the other end; ``exits`` are the points where the thread
+             leaves the tissue on either side of the stitch (``exits[0] < exits[1]``). The first strand runs from
+             ``exits[0]`` back to the thread's first point, the second from ``exits[1]`` to its last; each is
+             closed like the whole thread (:func:`closed_through_tissue`), both at the same depth, so that the
+             two closed strands do not meet. Their linking number (:func:`linking_number`) counts the full
+             wraps of one strand about the other: a throw.
+    """
+    p = _points(thread, "thread")
+    first_exit, second_exit = exits
+    if not 1 <= first_exit < second_exit <= len(p) - 2:
+        raise InvalidInput(f"exits {exits} leave a strand of fewer than two points", field="exits")
+    depth = 2.0 * max(float(np.max(np.ptp(p, axis=0))), 1e-3)
+    first = closed_through_tissue(p[first_exit::-1], tissue_point, normal, depth)
+    second = closed_through_tissue(p[second_exit:], tissue_point, normal, depth)
+    return first, second
+
+
+def linking_number(a: npt.ArrayLike, b: npt.ArrayLike) -> int:
+    """The linking number of the closed polygons ``a`` and ``b`` (each (N, 3), its last point joined to its first).
+
+    The Gauss integral, exactly per pair of edges as the signed solid angle (Klenin and Langowski 2000, eq. 4 of
+    their Banchoff-type formula), summed over 4 pi. Raises :class:`InvalidInput` when the sum is not within 0.1
+    of an integer (the curves touch, or nearly).
+    """
+    pa, pb = _points(a, "a"), _points(b, "b")
+    a0, a1 = pa, np.roll(pa, -1, axis=0)
+    b0, b1 = pb, np.roll(pb, -1, axis=0)
+    total = 0.0
+    for i in range(0, len(a0), _BLOCK):
+        p1, p2 = a0[i : i + _BLOCK, None, :], a1[i : i + _BLOCK, None, :]
+        p3, p4 = b0[None, :, :], b1[None, :, :]
+        r13, r14, r23, r24 = p3 - p1, p4 - p1, p3 - p2, p4 - p2
+        normals = [np.cross(r13, r14), np.cross(r14, r24), np.cross(r24, r23), np.cross(r23, r13)]
+        norms = [np.linalg.norm(n, axis=-1, keepdims=True) for n in normals]
+        if any(np.any(m < 1e-300) for m in norms):
+            raise InvalidInput("The curves touch: the linking number is undefined", field="b")
+        n = [v / m for v, m in zip(normals, norms, strict=True)]
+        omega = sum(np.arcsin(np.clip(np.sum(n[k] * n[(k + 1) % 4], axis=-1), -1.0, 1.0)) for k in range(4))
+        sign = np.sign(np.sum(np.cross(p4 - p3, p2 - p1) * r13, axis=-1))
+        total += float(np.sum(omega * sign))
+    lk = total / (4.0 * np.pi)
+    nearest = round(lk)
+    if abs(lk - nearest) > 0.1:
+        raise InvalidInput(f"The linking number {lk:.3f} is not near an integer: the curves nearly touch", field="b")
+    return int(nearest)

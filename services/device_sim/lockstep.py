@@ -13,11 +13,20 @@ stays until that joint reverses (a backlash: the joint lags its command by up to
 The judge (:func:`judge_knot`) decides by topology, then by what a surgeon checks:
 
 1. the thread is not broken;
-2. its curve, closed through the tissue (:func:`shared.knots.closed_through_tissue`), is knotted
-   (:func:`shared.knots.knot_invariant`);
+2. it holds a knot or a throw. A *knot*: the whole thread closed through the tissue
+   (:func:`shared.knots.closed_through_tissue`) is knotted (:func:`shared.knots.knot_invariant`: a square or
+   granny knot, an overhand knot in one strand). A *throw*: the two strands of the stitch, each closed through
+   the tissue on its own (:func:`shared.knots.strands_closed_through_tissue`), link
+   (:func:`shared.knots.linking_number` != 0): one strand wrapped a full turn about the other, which is what the
+   thesis' knot-tying task ties (5.6: one winding about the other instrument's jaw, the loose end pulled
+   through). Choice: a throw counts as tied. By the first invariant alone a single throw is the unknot (its
+   strands untwist through the stitch; tests/shared/test_knots.py), so the thesis' 10 of 15 knots would count
+   none; the linking number is as topological and tells a throw from strands merely laid across each other.
+   A thread with one strand (no needle's strand in the world) has no throw, only knots;
 3. it was tightened: the largest pull of the run reached the learned force (between it and the breaking force,
    which 1. already bounds);
-4. the loose end is held by a gripper at the end (it was pulled through and not dropped).
+4. the loose end was grasped during the run by a gripper that did not hold it from the start (it was taken and
+   pulled through, not only carried).
 
 The first failing check is the reason.
 """
@@ -40,7 +49,13 @@ from shared.kinematics.transforms import (
     matrix_from_axis_angle,
     matrix_from_euler_zyx,
 )
-from shared.knots import KnotInvariant, closed_through_tissue, knot_invariant
+from shared.knots import (
+    KnotInvariant,
+    closed_through_tissue,
+    knot_invariant,
+    linking_number,
+    strands_closed_through_tissue,
+)
 
 __all__ = ["JointTrack", "KnotVerdict", "LockstepRun", "execute_in_world", "judge_knot", "perturbed_cell"]
 
@@ -79,11 +94,13 @@ class JointTrack:
 
 @dataclass
 class LockstepRun:
-    """What :func:`execute_in_world` left: the world at the end and the run's largest pull on the thread, N."""
+    """What :func:`execute_in_world` left: the world at the end, the run's largest pull on the thread (N), and the
+    arms that grasped the loose end after the first update."""
 
     world: World
     max_pull: float
     duration: float
+    loose_end_taken_by: frozenset[str] = frozenset()
 
 
 def perturbed_cell(
@@ -139,6 +156,8 @@ def execute_in_world(
     t1 = max(float(tr.times[-1]) for tr in tracks.values()) + settle
     lash = {name: _Backlash(play) for name in tracks}
     max_pull = 0.0
+    takers: set[str] = set()
+    at_start: str | None = None
     steps = math.ceil((t1 - t0) / dt)
     for k in range(steps + 1):
         t = t0 + k * dt
@@ -152,20 +171,27 @@ def execute_in_world(
         world.update(t - t0, arm_joints, inst_joints)
         if world.rope is not None:
             max_pull = max(max_pull, world.rope.pull_tension())
-    return LockstepRun(world=world, max_pull=max_pull, duration=t1 - t0)
+            holder = world.free_end_holder()
+            if k == 0:
+                at_start = holder
+            elif holder is not None and holder != at_start:
+                takers.add(holder)
+    return LockstepRun(world=world, max_pull=max_pull, duration=t1 - t0, loose_end_taken_by=frozenset(takers))
 
 
 @dataclass(frozen=True)
 class KnotVerdict:
-    """The judge's answer: ``tied``, else the first ``reason`` that failed; the invariant when one was taken."""
+    """The judge's answer: ``tied``, else the first ``reason`` that failed; the knot invariant of the closed thread
+    and the linking number of its strands (``throws``, None with one strand), where they were taken."""
 
     tied: bool
     reason: str | None
     invariant: KnotInvariant | None
+    throws: int | None = None
 
 
 def judge_knot(run: LockstepRun, *, learned_force: float) -> KnotVerdict:
-    """Whether ``run`` left a tied knot (module docstring: the checks in order)."""
+    """Whether ``run`` left a tied knot or throw (module docstring: the checks in order)."""
     world = run.world
     rope = world.rope
     if rope is None:
@@ -176,10 +202,14 @@ def judge_knot(run: LockstepRun, *, learned_force: float) -> KnotVerdict:
     tissue = state["tissue"]
     point, normal = (tissue["point"], tissue["normal"]) if tissue is not None else (rope.x[0], [0.0, 1.0, 0.0])
     invariant = knot_invariant(closed_through_tissue(rope.x, point, normal))
-    if not invariant.knotted:
-        return KnotVerdict(False, "no knot", invariant)
+    throws = None
+    if world.stitch[0] > 0:
+        first, second = strands_closed_through_tissue(rope.x, world.stitch, point, normal)
+        throws = abs(linking_number(first, second))
+    if not invariant.knotted and not throws:
+        return KnotVerdict(False, "no knot or throw", invariant, throws)
     if run.max_pull < learned_force:
-        return KnotVerdict(False, "not tightened", invariant)
-    if state["thread"]["holders"]["free"] is None:
-        return KnotVerdict(False, "loose end not held", invariant)
-    return KnotVerdict(True, None, invariant)
+        return KnotVerdict(False, "not tightened", invariant, throws)
+    if not run.loose_end_taken_by:
+        return KnotVerdict(False, "loose end not grasped", invariant, throws)
+    return KnotVerdict(True, None, invariant, throws)

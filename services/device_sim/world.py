@@ -86,8 +86,13 @@ free end, in a U where it is longer than the ends are apart. Every update:
 * each holding tip is pulled by the rope's segments at its particle with their tension (the span's, module
   docstring of the suture), towards their other ends: the thread force of the gauges and :meth:`World.forces`.
 
-``state()["thread"]`` then adds the particles (``points``), ``broken`` and which arm holds which particle
-(``held``); ``holding`` of an arm is ``"free"`` at the free end and ``"thread"`` between the ends. The rope's cost
+With ``needle_end`` the rope has both strands of a stitch: from the needle (particle 0, for a gripper to hold)
+down to the tissue at A, under it (``stitch_depth``) to B, ``stitch_width`` apart about the anchor, and from B the
+free strand to the free (loose) end; everything from A to B is pinned (the tissue holds it), so a twist of the
+strands about each other cannot slip round a single point. ``state()["thread"]`` then adds the particles
+(``points``), ``broken``, which arm holds which particle (``held``), the pinned run (``stitch``) and the needle's
+end and holder; ``holding`` of an arm is ``"free"`` at the free end, ``"needle"`` at the needle and ``"thread"``
+between. The rope's cost
 follows the jaws' travel (``tension_resolution``; 0.5 N in the live cell: about 40 substeps for a jaw at 20 mm/s
 at 100 updates a second).
 
@@ -290,31 +295,59 @@ class World:
             self.thread_ends[1] = thread.free_end
         #: The thread as a particle chain (``ThreadConfig.model == "rope"``), else None.
         self.rope: Suture | None = None
+        #: The rope's particles where it leaves the tissue on either side of the stitch, everything between
+        #: them pinned (the tissue holds it); (0, 0) for a rope of one strand, stitched at its first particle.
+        self.stitch = (0, 0)
+        self._needle_holder: str | None = None
         if thread is not None and thread.model == "rope":
             self.rope = self._lay_rope(thread)
         self._t: float | None = None
 
     def _lay_rope(self, thread: ThreadConfig) -> Suture:
-        """The rope at rest: from its stitch (the anchor, pinned) to its free end, on the tissue.
+        """The rope at rest: from its stitch (the anchor, pinned) to its free end, on the tissue, and with a
+        ``needle_end`` the needle's strand first, from the needle to the stitch.
 
-        Where the thread is longer than the ends are apart it lies in a U: out from the anchor, across and back
-        to the free end, both legs at right angles to the ends' line in the tissue plane (a straight thread
-        longer than the gap would have to overlap itself)."""
+        Where the free strand is longer than its ends are apart it lies in a U: out from the anchor, across and
+        back to the free end, both legs at right angles to the ends' line in the tissue plane (a straight thread
+        longer than the gap would have to overlap itself). The needle's strand, where longer than the needle is
+        from the stitch, rises from the stitch to a bend above their midpoint and comes down to the needle."""
         anchor = np.asarray(thread.anchor, dtype=np.float64)
         free = np.asarray(thread.free_end, dtype=np.float64)
-        gap = free - anchor
-        d = float(np.linalg.norm(gap))
         normal = self._n if self._tissue is not None else UP
-        if d < 1e-9:
+        if float(np.linalg.norm(free - anchor)) < 1e-9:
             raise ConfigError("world.thread: the anchor and the free end coincide", field="world.thread.free_end")
-        u = gap / d
+        u = (free - anchor) / float(np.linalg.norm(free - anchor))
+        # with a needle's strand the stitch goes in at A on the needle's side and comes out at B
+        half = 0.5 * thread.stitch_width * u if thread.needle_end is not None else np.zeros(3)
+        exit_a, exit_b = anchor - half, anchor + half
+        d = float(np.linalg.norm(free - exit_b))
+        if d < 1e-9:
+            raise ConfigError("world.thread: the free end is at the stitch", field="world.thread.free_end")
+        u = (free - exit_b) / d
         if thread.length <= d:
-            curve = np.stack([anchor, anchor + thread.length * u])
+            curve = np.stack([exit_b, exit_b + thread.length * u])
         else:
             side = np.cross(normal, u)
             side /= float(np.linalg.norm(side))
             leg = 0.5 * (thread.length - d)
-            curve = np.stack([anchor, anchor + leg * side, free + leg * side, free])
+            curve = np.stack([exit_b, exit_b + leg * side, free + leg * side, free])
+        if thread.needle_end is not None:
+            deep = -(thread.stitch_depth + thread.radius) * normal  # the lift below brings it back by r
+            needle = np.asarray(thread.needle_end, dtype=np.float64)
+            span = float(np.linalg.norm(needle - exit_a))
+            if span < 1e-9:
+                raise ConfigError("world.thread: the needle is at the stitch", field="world.thread.needle_end")
+            if thread.needle_length <= span:
+                strand = np.stack([exit_a + thread.needle_length * (needle - exit_a) / span, exit_a])
+            else:
+                rise = math.sqrt((0.5 * thread.needle_length) ** 2 - (0.5 * span) ** 2)
+                e = (needle - exit_a) / span
+                up = normal - float(normal @ e) * e  # the bend's way: up, square to the line (equal legs)
+                up_norm = float(np.linalg.norm(up))
+                up = up / up_norm if up_norm > 1e-9 else np.cross(e, [1.0, 0.0, 0.0])
+                strand = np.stack([needle, 0.5 * (needle + exit_a) + rise * up / float(np.linalg.norm(up)), exit_a])
+            stitch = np.stack([exit_a + deep, exit_b + deep])
+            curve = np.vstack([strand, stitch, curve])
         lift = thread.radius * normal  # lying on the tissue, not in it
         try:
             params = SutureParams(
@@ -328,10 +361,16 @@ class World:
         except InvalidInput as exc:
             raise ConfigError(f"world.thread: {exc.message}", field=f"world.thread.{exc.field}") from exc
         rope = Suture(curve + lift, params)
-        rope.pin(0)  # the stitch holds it where it leaves the tissue
+        if thread.needle_end is None:
+            self.stitch = (0, 0)
+        else:
+            # the particles where the thread leaves the tissue, and all of it between them, under the tissue
+            first = rope.nearest(exit_a + lift)[0]
+            last = rope.nearest(exit_b + lift)[0]
+            self.stitch = (first, last)
+        for i in range(self.stitch[0], self.stitch[1] + 1):
+            rope.pin(i)  # the tissue holds the stitch
         return rope
-
-    # ------------------------------------------------------------------ update
 
     def update(
         self,
@@ -533,9 +572,10 @@ class World:
                 closing.append(arm)
             arm.closed = closed
         for arm in closing:
-            i, dist = rope.nearest(arm.tip)
-            if i == 0:  # the stitch holds that one: the next one along
-                i, dist = 1, float(np.linalg.norm(rope.x[1] - arm.tip))
+            d = np.linalg.norm(rope.x - arm.tip, axis=1)
+            d[self.stitch[0] : self.stitch[1] + 1] = np.inf  # the tissue holds those
+            i = int(np.argmin(d))
+            dist = float(d[i])
             if dist > self._thread.capture_radius:
                 continue
             for other in self._arms.values():
@@ -556,9 +596,10 @@ class World:
                     capsules.append((V, arm.tip, arm.shaft_radius))
             tissue = (self._p, self._n) if self._tissue is not None else None
             rope.step(min(dt, ROPE_MAX_STEP), grasped=grasped, capsules=capsules, tissue=tissue)
-        self.thread_ends[0] = rope.x[0]
+        self.thread_ends[0] = rope.x[self.stitch[1]]
         self.thread_ends[1] = rope.x[last]
         self._holder = [None, None]
+        self._needle_holder = None
         self._tension = rope.pull_tension()
         for arm in self._arms.values():
             arm.f_thread[:] = 0.0
@@ -567,6 +608,8 @@ class World:
                 continue
             if held == last:
                 self._holder[1] = arm.name
+            if held == 0 and self.stitch[0] > 0:
+                self._needle_holder = arm.name
             # each segment at the held particle pulls the tip towards its other end with its tension
             for seg, far in ((held - 1, held - 1), (held, held + 1)):
                 if 0 <= seg < last and rope.tension[seg] > 0.0:
@@ -685,7 +728,14 @@ class World:
                 out["thread"]["points"] = self.rope.x.tolist()
                 out["thread"]["broken"] = self.rope.broken
                 out["thread"]["held"] = {a.name: a.holding for a in self._arms.values() if a.holding is not None}
+                out["thread"]["stitch"] = list(self.stitch)
+                if self.stitch[0] > 0:
+                    out["thread"]["needle"] = {"end": _vec(self.rope.x[0]), "holder": self._needle_holder}
         return out
+
+    def free_end_holder(self) -> str | None:
+        """The arm that holds the thread's free (loose) end, if one does."""
+        return self._holder[1]
 
     def _holding(self, arm: _Arm) -> str | None:
         """What the arm holds: an end's name, or "thread" for a rope held between its ends."""
@@ -693,4 +743,6 @@ class World:
             return None
         if self.rope is None:
             return THREAD_ENDS[arm.holding]
-        return "free" if arm.holding == len(self.rope.x) - 1 else "thread"
+        if arm.holding == len(self.rope.x) - 1:
+            return "free"
+        return "needle" if arm.holding == 0 and self.stitch[0] > 0 else "thread"

@@ -14,6 +14,8 @@ from shared.knots import (
     closed_through_tissue,
     crossings_of_projection,
     knot_invariant,
+    linking_number,
+    strands_closed_through_tissue,
 )
 from tests.curves import open_trefoil, trefoil
 
@@ -154,3 +156,38 @@ def test_bad_curves_are_refused_with_the_field_named() -> None:
     back_and_forth = np.vstack([trefoil(_t()), trefoil(_t())[::-1]])
     with pytest.raises(InvalidInput, match="touch"):
         knot_invariant(back_and_forth)
+
+
+def _circle(centre: list[float], u: list[float], v: list[float], n: int = 200) -> np.ndarray:
+    t = np.linspace(0.0, 2.0 * np.pi, n, endpoint=False)
+    return np.asarray(centre) + np.outer(np.cos(t), u) + np.outer(np.sin(t), v)
+
+
+def test_the_hopf_link_links_once_its_mirror_the_other_way_and_circles_apart_not_at_all() -> None:
+    a = _circle([0, 0, 0], [1, 0, 0], [0, 1, 0])
+    b = _circle([1, 0, 0], [1, 0, 0], [0, 0, 1])
+    assert abs(linking_number(a, b)) == 1
+    assert linking_number(a, b) == -linking_number(a, b * [1, 1, -1])
+    assert linking_number(a, b) == linking_number(b, a)
+    assert linking_number(a, b + np.array([5.0, 0.0, 0.0])) == 0
+
+
+@pytest.mark.parametrize("half_twists", [0, 1, 2, 3, 4, 5])
+def test_the_strands_of_a_stitch_link_once_per_full_wrap_of_one_about_the_other(half_twists: int) -> None:
+    """A throw is a full wrap: the strands closed through the tissue each on its own link once per full turn of
+    the twist (a half turn only swaps them), though the whole thread closed through the tissue stays unknotted."""
+    thread = _stitched_strands(half_twists)
+    deep = np.flatnonzero(np.isclose(thread[:, 2], -2e-3))  # the stitch's two points in the tissue
+    exits = (int(deep[0]) - 1, int(deep[-1]) + 1)
+    first, second = strands_closed_through_tissue(thread, exits, [0.0, 0.0, 0.0], [0.0, 0.0, 1.0])
+    assert abs(linking_number(first, second)) == half_twists // 2
+    assert knot_invariant(closed_through_tissue(thread, [0.0, 0.0, 0.0], [0.0, 0.0, 1.0])).alexander == UNKNOT
+
+
+def test_curves_that_touch_have_no_linking_number_and_an_exit_at_an_end_is_refused() -> None:
+    a = _circle([0, 0, 0], [1, 0, 0], [0, 1, 0])
+    with pytest.raises(InvalidInput):
+        linking_number(a, a)
+    with pytest.raises(InvalidInput) as e:
+        strands_closed_through_tissue(_stitched_strands(2), (0, 5), [0.0, 0.0, 0.0], [0.0, 0.0, 1.0])
+    assert e.value.field == "exits"

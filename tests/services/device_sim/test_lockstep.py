@@ -16,8 +16,10 @@ from shared.errors import InvalidInput
 from shared.knots import UNKNOT
 from tests.curves import open_trefoil
 from tests.services.device_sim.test_world import ARAMIS, FREE_END, OPEN, UP, _joints, _rope_cell
+from tests.shared.test_knots import _stitched_strands
 
 TREFOIL = (1, -1, 1)
+MARGIN = 2e-3  # m: each strand pulled out to its length less this (the throw takes more)
 
 
 def _track(
@@ -99,7 +101,7 @@ def test_a_thread_only_lifted_is_no_knot() -> None:
     free = FREE_END + np.array([0.0, world.rope.params.radius, 0.0])  # type: ignore[union-attr]
     run = execute_in_world(world, {"arm1": _track(cell, "arm1", _grasp_and_pull(free, free + 0.03 * UP, 0.6), 0.6)})
     verdict = judge_knot(run, learned_force=1.0)
-    assert not verdict.tied and verdict.reason == "no knot"
+    assert not verdict.tied and verdict.reason == "no knot or throw"
     assert verdict.invariant is not None and verdict.invariant.alexander == UNKNOT
     assert world.state()["thread"]["holders"]["free"] == "arm1"  # it was grasped and lifted, only not knotted
 
@@ -161,3 +163,54 @@ def test_a_jaw_closed_on_the_thread_at_the_start_holds_it_and_one_closed_elsewhe
     world = World(cell)
     execute_in_world(world, {"arm1": _track(cell, "arm1", lift(free + 0.01 * UP), 0.4)})  # 10 mm above it
     assert world.state()["thread"]["held"] == {}
+
+
+def _thrown_world(half_twists: int) -> tuple[World, CellConfig, np.ndarray, np.ndarray]:
+    """A stitch at the cell's anchor (5 mm wide, 2 mm deep, as the cell's) with its two strands twisted
+    ``half_twists`` half turns about each other above it (tests/shared/test_knots.py's strands, the tissue
+    y = 0.90), settled; the needle's strand first. Returns the world, its cell and the two ends (needle, loose)."""
+    cell = _rope_cell(needle_end=[-0.03, 0.905, 0.0], needle_length=0.06, breaking_force=50.0)
+    world = World(cell)
+    assert world.rope is not None
+    r = world.rope.params.radius
+    s = _stitched_strands(half_twists)
+    curve = np.column_stack([s[:, 0], 0.90 + s[:, 2] + r, s[:, 1]])
+    rope = Suture(curve, world.rope.params)
+    world.rope = rope
+    world.stitch = (rope.nearest([-2.5e-3, 0.90 + r, 0.0])[0], rope.nearest([2.5e-3, 0.90 + r, 0.0])[0])
+    for i in range(world.stitch[0], world.stitch[1] + 1):
+        rope.pin(i)
+    for _ in range(200):
+        rope.step(1e-3, tissue=([0.0, 0.90, 0.0], UP))
+    return world, cell, rope.x[0].copy(), rope.x[-1].copy()
+
+
+def _pulled_out(world: World, end: int, margin: float) -> np.ndarray:
+    """Where the end ``end`` (0 or -1) comes to lie pulled straight away from its exit until its strand, less
+    ``margin``, runs straight from the exit."""
+    rope = world.rope
+    assert rope is not None
+    exit_ = world.stitch[0] if end == 0 else world.stitch[1]
+    strand = rope.x[: exit_ + 1] if end == 0 else rope.x[exit_:]
+    length = float(np.linalg.norm(np.diff(strand, axis=0), axis=1).sum())
+    u = (rope.x[end] - rope.x[exit_]) / np.linalg.norm(rope.x[end] - rope.x[exit_])
+    return np.asarray(rope.x[exit_] + (length - margin) * u)
+
+
+@pytest.mark.parametrize(("half_twists", "throws"), [(2, 1), (0, 0)])
+def test_a_throw_pulled_down_onto_its_stitch_by_both_ends_is_judged_tied_and_untwisted_strands_are_not(
+    half_twists: int, throws: int
+) -> None:
+    world, cell, needle, loose = _thrown_world(half_twists)
+    tracks = {
+        "arm1": _track(cell, "arm1", _grasp_and_pull(loose, _pulled_out(world, -1, MARGIN), 1.2), 1.2),
+        "arm2": _track(cell, "arm2", _grasp_and_pull(needle, _pulled_out(world, 0, MARGIN), 1.2), 1.2),
+    }
+    run = execute_in_world(world, tracks)
+    verdict = judge_knot(run, learned_force=1.0)
+    assert verdict.throws == throws
+    if throws:
+        assert verdict.tied, verdict
+        assert run.loose_end_taken_by == {"arm1"}
+    else:
+        assert not verdict.tied and verdict.reason == "no knot or throw"

@@ -580,3 +580,29 @@ def test_a_rope_thicker_than_its_segments_is_refused_in_the_cell_file() -> None:
     with pytest.raises(ConfigError) as e:
         _rope_cell(radius=0.6e-3)
     assert "radius" in str(e.value)
+
+
+def test_a_rope_with_the_needles_strand_runs_from_the_needle_through_the_stitch_to_the_free_end() -> None:
+    needle = np.array([-0.03, 0.92, 0.0])
+    d = _Driver(_rope_cell(needle_end=list(needle), needle_length=0.06))
+    rope = d.world.rope
+    assert rope is not None
+    r = rope.params.radius
+    a, b = d.world.stitch
+    np.testing.assert_allclose(rope.x[0], needle + r * UP, atol=1e-12)
+    np.testing.assert_allclose(rope.x[-1], FREE_END + r * UP, atol=1e-12)
+    # out of the tissue 2.5 mm either side of the anchor, 2 mm under it between, all of that held
+    np.testing.assert_allclose(rope.x[a], ANCHOR + np.array([-2.5e-3, r, 0.0]), atol=6e-4)
+    np.testing.assert_allclose(rope.x[b], ANCHOR + np.array([2.5e-3, r, 0.0]), atol=6e-4)
+    assert float(rope.x[a : b + 1, 1].min()) == pytest.approx(SURFACE_Y - 2e-3, abs=1e-4)
+    assert np.all(rope.w[a : b + 1] == 0.0) and np.all(rope.w[:a] > 0.0) and np.all(rope.w[b + 1 :] > 0.0)
+    assert float(rope.rest[:a].sum()) == pytest.approx(0.06, abs=1e-3)  # the needle's strand, along the thread
+    # a jaw closing at the needle holds it; one closing over the stitch takes the thread beside it, never the
+    # stitch the tissue holds
+    at_needle = rope.x[0].copy()  # where a gripper holds the needle
+    d.at(0.0, arm1=(at_needle, OPEN), arm2=(ANCHOR + 0.001 * UP, OPEN))
+    d.at(0.01, arm1=(at_needle, 0.0), arm2=(ANCHOR + 0.001 * UP, 0.0))
+    s = _state(d.world)
+    assert s["arms"]["arm1"]["holding"] == "needle" and s["thread"]["needle"]["holder"] == "arm1"
+    assert s["thread"]["held"]["arm1"] == 0 and s["thread"]["stitch"] == [a, b]
+    assert not a <= s["thread"]["held"].get("arm2", -1) <= b
