@@ -432,3 +432,16 @@ def test_a_data_sets_tip_trajectories_and_its_demonstrations_events_are_drawn(pa
     )
     assert sorted(f"arm.{a}.measured_cp" for a in drawn_overlay["lines"]) == tip_streams
     assert [(e["kind"], e["t"]) for e in drawn_overlay["events"]] == [(e["kind"], e["t"]) for e in events]
+
+
+def test_the_thread_is_drawn_as_the_simulated_world_has_it_and_follows_it(page: Any, workbench: System) -> None:
+    open_cell(page)
+    page.wait_for_function("() => window.__aramisCell.thread && window.__aramisCell.thread.t !== null")
+    first = page.evaluate("() => window.__aramisCell.thread.t")
+    # asked again and again: the world's time moves on in what the page has
+    page.wait_for_function("(t) => window.__aramisCell.thread.t > t", arg=first)
+    world = httpx.get(f"{workbench.url}/api/device_sim/world", timeout=10.0).json()
+    ends = world["thread"]["ends"]
+    assert page.evaluate("() => window.__aramisCell.thread.model") == world["thread"]["model"] == "string"
+    drawn = page.evaluate("() => window.__aramisCell.drawnThread()")
+    np.testing.assert_allclose(drawn, [ends["anchor"], ends["free"]], atol=1e-6)

@@ -315,12 +315,28 @@ export class CellScene {
     }
     const th = this.geometry.thread;
     if (th) {
-      const line = new THREE.Line(
+      this.threadLine = new THREE.Line(
         new THREE.BufferGeometry().setFromPoints([new THREE.Vector3(...th.anchor), new THREE.Vector3(...th.free_end)]),
         new THREE.LineBasicMaterial({ color: COLOURS.thread }),
       );
-      this.world.add(line);
+      this.world.add(this.threadLine);
     }
+  }
+
+  /** The thread as the simulated world has it now: its particles (a rope) or its two ends (a string), m. */
+  setThread(points) {
+    if (!this.threadLine || points.length < 2) return;
+    this.threadLine.geometry.dispose();
+    this.threadLine.geometry = new THREE.BufferGeometry().setFromPoints(points.map((p) => new THREE.Vector3(...p)));
+  }
+
+  /** The thread's points as drawn, read back from three.js (for tests). */
+  drawnThread() {
+    const a = this.threadLine?.geometry.getAttribute("position");
+    if (!a) return [];
+    const out = [];
+    for (let i = 0; i < a.count; i++) out.push([a.getX(i), a.getY(i), a.getZ(i)]);
+    return out;
   }
 
   addMasters() {

@@ -13,6 +13,7 @@ import { EVENT_COLOURS, datasets, loadEvents, loadTrajectories } from "../cell3d
 
 export const title = "Cell";
 
+const THREAD_POLL_MS = 200;
 const STATE_CLASS = { ENABLED: "ok", DISABLED: "off", PAUSED: "warn", FAULT: "fault" };
 
 export async function mount(root, { query }) {
@@ -88,6 +89,30 @@ export async function mount(root, { query }) {
     scene,
   };
   window.__aramisCell = exposed;
+
+  // The thread from the simulated cell's world model (GET /api/device_sim/world), a few times a second: a rope's
+  // particles, or a string's two ends (where the grippers hold them). A cell without the simulator (real
+  // hardware) answers no world: the geometry's thread stays drawn as it rests, and the page stops asking.
+  exposed.thread = { model: null, points: 0, t: null };
+  let threadTimer = null;
+  let left = false; // the view was left: an answer still on its way draws nothing and asks no more
+  async function pollThread() {
+    try {
+      const w = await get("/api/device_sim/world");
+      if (left) return;
+      const th = w.thread;
+      if (th) {
+        const points = th.points ?? [th.ends.anchor, th.ends.free];
+        scene.setThread(points);
+        Object.assign(exposed.thread, { model: th.model ?? "string", points: points.length, t: w.t, broken: !!th.broken });
+      }
+      threadTimer = setTimeout(pollThread, THREAD_POLL_MS);
+    } catch {
+      threadTimer = null;
+    }
+  }
+  pollThread();
+  exposed.drawnThread = () => scene.drawnThread();
 
   let dismissed = null;
   // The newest state waits for the next animation frame: however fast states come, each frame applies one
@@ -244,6 +269,8 @@ export async function mount(root, { query }) {
     cancelAnimationFrame(raf);
     off();
     scene.dispose();
+    left = true;
+    if (threadTimer) clearTimeout(threadTimer);
     if (window.__aramisCell === exposed) delete window.__aramisCell;
   };
 }
