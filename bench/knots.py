@@ -85,15 +85,20 @@ def execute(skill: dict[str, Any], rng: np.random.Generator, args: argparse.Name
     arm_of: dict[str, str] = skill["arms"]
     times = np.asarray(skill["preview_times"], dtype=np.float64)
     tracks = {p["arm"]: JointTrack.from_preview(times, p["joints"], p["instrument"]) for p in skill["preview"]}
-    data = load_cell("aramis").model_dump()
-    # the jaws' ends at the start, as the world has them (the planner's "tip" is V, jaw_length behind them)
-    first = World(parse_cell(data))
+    # The world's own cell, calibration error included; the thread laid into its jaws' ends at the start (the
+    # planner's "tip" is V, jaw_length behind them, and the error moves them off the planned ones).
+    cell = perturbed_cell(
+        load_cell("aramis"), rng, translation=args.calibration_mm * 1e-3, rotation_deg=args.calibration_deg
+    )
+    first = World(cell)
+    t0 = float(times[0])
     first.update(
         0.0,
-        {name: tr.at(float(times[0]))[0] for name, tr in tracks.items()},
-        {name: inst for name, tr in tracks.items() if (inst := tr.at(float(times[0]))[1]) is not None},
+        {name: tr.at(t0)[0] for name, tr in tracks.items()},
+        {name: inst for name, tr in tracks.items() if (inst := tr.at(t0)[1]) is not None},
     )
     tips = {name: arm["tip"] for name, arm in first.state()["arms"].items() if arm["tip"] is not None}
+    data = cell.model_dump()
     data["world"]["thread"] = {
         "model": "rope",
         "anchor": skill["place"]["anchor"],
@@ -102,9 +107,7 @@ def execute(skill: dict[str, Any], rng: np.random.Generator, args: argparse.Name
         "needle_length": NEEDLE_STRAND,
         "tension_resolution": 0.5,
     }
-    cell = perturbed_cell(
-        parse_cell(data), rng, translation=args.calibration_mm * 1e-3, rotation_deg=args.calibration_deg
-    )
+    cell = parse_cell(data)
     run = execute_in_world(World(cell), tracks, play=args.play)
     return judge_knot(run, learned_force=LEARNED_FORCE)
 

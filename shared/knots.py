@@ -64,7 +64,8 @@ __all__ = [
     "crossings_of_projection",
     "knot_invariant",
     "linking_number",
-    "strands_closed_through_tissue",
+    "strand_twist",
+    "throws",
 ]
 
 #: The Alexander polynomial of the unknot, normalized as :func:`knot_invariant` normalizes.
@@ -354,41 +355,12 @@ def knot_invariant(closed: npt.ArrayLike, *, tries: int = 4, seed: int = 0) -> K
     )
 
 
-# -- a throw: the two strands of a stitch linked ----------------------------------------------------------------
+# -- a throw: the two strands of a stitch wrapped about each other --------------------------------------------------
 
 
-def strands_closed_through_tissue(
-    thread: npt.ArrayLike, exits: tuple[int, int], tissue_point: npt.ArrayLike, normal: npt.ArrayLike
-) -> tuple[FloatArray, FloatArray]:
-    """The two strands of a stitched thread, each closed through the tissue on its own.
-
-    thread : (N, 3) from one end through the stitch to the other end; ``exits`` are the points where the thread
-             leaves the tissue on either side of the stitch (``exits[0] < exits[1]``). The first strand runs from
-             ``exits[0]`` back to the thread's first point, the second from ``exits[1]`` to its last; each is
-             closed like the whole thread (:func:`closed_through_tissue`), both at the same depth, so that the
-             two closed strands do not meet. Their linking number (:func:`linking_number`) counts the full
-             wraps of one strand about the other: a throw.
-    """
-    p = _points(thread, "thread")
-    first_exit, second_exit = exits
-    if not 1 <= first_exit < second_exit <= len(p) - 2:
-        raise InvalidInput(f"exits {exits} leave a strand of fewer than two points", field="exits")
-    depth = 2.0 * max(float(np.max(np.ptp(p, axis=0))), 1e-3)
-    first = closed_through_tissue(p[first_exit::-1], tissue_point, normal, depth)
-    second = closed_through_tissue(p[second_exit:], tissue_point, normal, depth)
-    return first, second
-
-
-def linking_number(a: npt.ArrayLike, b: npt.ArrayLike) -> int:
-    """The linking number of the closed polygons ``a`` and ``b`` (each (N, 3), its last point joined to its first).
-
-    The Gauss integral, exactly per pair of edges as the signed solid angle (Klenin and Langowski 2000, eq. 4 of
-    their Banchoff-type formula), summed over 4 pi. Raises :class:`InvalidInput` when the sum is not within 0.1
-    of an integer (the curves touch, or nearly).
-    """
-    pa, pb = _points(a, "a"), _points(b, "b")
-    a0, a1 = pa, np.roll(pa, -1, axis=0)
-    b0, b1 = pb, np.roll(pb, -1, axis=0)
+def _gauss_sum(a0: FloatArray, a1: FloatArray, b0: FloatArray, b1: FloatArray) -> float:
+    """Sum over every pair of an edge a0[i]-a1[i] and an edge b0[j]-b1[j] of the signed solid angle (Klenin and
+    Langowski 2000, the Banchoff-type exact form of the Gauss integral), over 4 pi."""
     total = 0.0
     for i in range(0, len(a0), _BLOCK):
         p1, p2 = a0[i : i + _BLOCK, None, :], a1[i : i + _BLOCK, None, :]
@@ -397,13 +369,51 @@ def linking_number(a: npt.ArrayLike, b: npt.ArrayLike) -> int:
         normals = [np.cross(r13, r14), np.cross(r14, r24), np.cross(r24, r23), np.cross(r23, r13)]
         norms = [np.linalg.norm(n, axis=-1, keepdims=True) for n in normals]
         if any(np.any(m < 1e-300) for m in norms):
-            raise InvalidInput("The curves touch: the linking number is undefined", field="b")
+            raise InvalidInput("The curves touch: their linking is undefined", field="b")
         n = [v / m for v, m in zip(normals, norms, strict=True)]
         omega = sum(np.arcsin(np.clip(np.sum(n[k] * n[(k + 1) % 4], axis=-1), -1.0, 1.0)) for k in range(4))
         sign = np.sign(np.sum(np.cross(p4 - p3, p2 - p1) * r13, axis=-1))
         total += float(np.sum(omega * sign))
-    lk = total / (4.0 * np.pi)
+    return total / (4.0 * np.pi)
+
+
+def linking_number(a: npt.ArrayLike, b: npt.ArrayLike) -> int:
+    """The linking number of the closed polygons ``a`` and ``b`` (each (N, 3), its last point joined to its first):
+    the Gauss integral, exactly per pair of edges. Raises :class:`InvalidInput` when the sum is not within 0.1
+    of an integer (the curves touch, or nearly)."""
+    pa, pb = _points(a, "a"), _points(b, "b")
+    lk = _gauss_sum(pa, np.roll(pa, -1, axis=0), pb, np.roll(pb, -1, axis=0))
     nearest = round(lk)
     if abs(lk - nearest) > 0.1:
         raise InvalidInput(f"The linking number {lk:.3f} is not near an integer: the curves nearly touch", field="b")
     return int(nearest)
+
+
+def strand_twist(thread: npt.ArrayLike, exits: tuple[int, int]) -> float:
+    """How far the two strands of a stitched thread wrap about each other, in turns: the Gauss integral of the two
+    open strands (Panagiotou, Millett and Lambropoulou 2010: the linking of open chains, the mean over every
+    projection of their signed crossings over two).
+
+    thread : (N, 3) from one end through the stitch to the other end; ``exits`` are the points where the thread
+             leaves the tissue on either side of the stitch (``exits[0] < exits[1]``): one strand runs from
+             ``exits[0]`` to the thread's first point, the other from ``exits[1]`` to its last.
+
+    Choice: the open strands, not strands closed through the tissue. Two closed strands' linking number is exact
+    but depends on the closure once the ends lie on the other's side: strands merely crossed over to opposite sides
+    gave 0.5 (no integer) with both closed at one depth, and 0 or 1 by which closed deeper. The open integral is
+    continuous: strands twisted by ``h`` half turns give about ``h / 2``, whichever way their ends lie, and a
+    *throw* is a full wrap (:func:`throws`).
+    """
+    p = _points(thread, "thread")
+    first_exit, second_exit = exits
+    if not 2 <= first_exit < second_exit <= len(p) - 3:
+        raise InvalidInput(f"exits {exits} leave a strand of fewer than three points", field="exits")
+    a = p[first_exit::-1]
+    b = p[second_exit:]
+    return _gauss_sum(a[:-1], a[1:], b[:-1], b[1:])
+
+
+def throws(thread: npt.ArrayLike, exits: tuple[int, int]) -> int:
+    """The full wraps of the stitch's strands about each other: ``round(2 |twist|) // 2`` half turns in pairs
+    (:func:`strand_twist`), so that a crossing (half a turn) is no throw and a wrap is one."""
+    return round(2.0 * abs(strand_twist(thread, exits))) // 2

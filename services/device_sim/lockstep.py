@@ -15,13 +15,12 @@ The judge (:func:`judge_knot`) decides by topology, then by what a surgeon check
 1. the thread is not broken;
 2. it holds a knot or a throw. A *knot*: the whole thread closed through the tissue
    (:func:`shared.knots.closed_through_tissue`) is knotted (:func:`shared.knots.knot_invariant`: a square or
-   granny knot, an overhand knot in one strand). A *throw*: the two strands of the stitch, each closed through
-   the tissue on its own (:func:`shared.knots.strands_closed_through_tissue`), link
-   (:func:`shared.knots.linking_number` != 0): one strand wrapped a full turn about the other, which is what the
+   granny knot, an overhand knot in one strand). A *throw*: the two strands of the stitch wrap a full turn about
+   each other (:func:`shared.knots.throws`, from the Gauss integral of the open strands), which is what the
    thesis' knot-tying task ties (5.6: one winding about the other instrument's jaw, the loose end pulled
    through). Choice: a throw counts as tied. By the first invariant alone a single throw is the unknot (its
    strands untwist through the stitch; tests/shared/test_knots.py), so the thesis' 10 of 15 knots would count
-   none; the linking number is as topological and tells a throw from strands merely laid across each other.
+   none; the strands' wrap tells a throw from strands merely laid across each other (half a turn).
    A thread with one strand (no needle's strand in the world) has no throw, only knots;
 3. it was tightened: the largest pull of the run reached the learned force (between it and the breaking force,
    which 1. already bounds);
@@ -49,13 +48,7 @@ from shared.kinematics.transforms import (
     matrix_from_axis_angle,
     matrix_from_euler_zyx,
 )
-from shared.knots import (
-    KnotInvariant,
-    closed_through_tissue,
-    knot_invariant,
-    linking_number,
-    strands_closed_through_tissue,
-)
+from shared.knots import KnotInvariant, closed_through_tissue, knot_invariant, throws
 
 __all__ = ["JointTrack", "KnotVerdict", "LockstepRun", "execute_in_world", "judge_knot", "perturbed_cell"]
 
@@ -182,7 +175,7 @@ def execute_in_world(
 @dataclass(frozen=True)
 class KnotVerdict:
     """The judge's answer: ``tied``, else the first ``reason`` that failed; the knot invariant of the closed thread
-    and the linking number of its strands (``throws``, None with one strand), where they were taken."""
+    and the full wraps of its strands about each other (``throws``, None with one strand), where they were taken."""
 
     tied: bool
     reason: str | None
@@ -201,15 +194,15 @@ def judge_knot(run: LockstepRun, *, learned_force: float) -> KnotVerdict:
     state = world.state()
     tissue = state["tissue"]
     point, normal = (tissue["point"], tissue["normal"]) if tissue is not None else (rope.x[0], [0.0, 1.0, 0.0])
-    invariant = knot_invariant(closed_through_tissue(rope.x, point, normal))
-    throws = None
-    if world.stitch[0] > 0:
-        first, second = strands_closed_through_tissue(rope.x, world.stitch, point, normal)
-        throws = abs(linking_number(first, second))
-    if not invariant.knotted and not throws:
-        return KnotVerdict(False, "no knot or throw", invariant, throws)
+    try:
+        invariant = knot_invariant(closed_through_tissue(rope.x, point, normal))
+        wraps = throws(rope.x, world.stitch) if world.stitch[0] > 0 else None
+    except InvalidInput as exc:  # strands so close that no projection decides: say so, do not abort a count
+        return KnotVerdict(False, f"undecided: {exc.message}", None)
+    if not invariant.knotted and not wraps:
+        return KnotVerdict(False, "no knot or throw", invariant, wraps)
     if run.max_pull < learned_force:
-        return KnotVerdict(False, "not tightened", invariant, throws)
+        return KnotVerdict(False, "not tightened", invariant, wraps)
     if not run.loose_end_taken_by:
-        return KnotVerdict(False, "loose end not grasped", invariant, throws)
-    return KnotVerdict(True, None, invariant, throws)
+        return KnotVerdict(False, "loose end not grasped", invariant, wraps)
+    return KnotVerdict(True, None, invariant, wraps)

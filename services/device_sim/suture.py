@@ -572,8 +572,11 @@ class Suture:
         self.v[i] = 0.0
 
     def grasp(self, particle: int) -> None:
-        """A jaw closes on ``particle``: it moves only where :meth:`step`'s ``grasped`` targets put it."""
+        """A jaw closes on ``particle``: it moves only where :meth:`step`'s ``grasped`` targets put it. A pinned
+        particle cannot be grasped (the tissue holds it)."""
         i = self._index(particle)
+        if i in self._pinned:
+            raise InvalidInput(f"particle {particle} is pinned: it cannot be grasped", field="particle")
         self._grasp[i] = self.x[i].copy()
         self.w[i] = 0.0
         self.v[i] = 0.0

@@ -299,8 +299,12 @@ class World:
         #: them pinned (the tissue holds it); (0, 0) for a rope of one strand, stitched at its first particle.
         self.stitch = (0, 0)
         self._needle_holder: str | None = None
+        #: Particles from an end within which a grasp counts as holding that end: a jaw closing within the
+        #: capture radius of the end takes the nearest particle, which may be one of these.
+        self._end_particles = 0
         if thread is not None and thread.model == "rope":
             self.rope = self._lay_rope(thread)
+            self._end_particles = math.ceil(thread.capture_radius / thread.segment)
         self._t: float | None = None
 
     def _lay_rope(self, thread: ThreadConfig) -> Suture:
@@ -585,14 +589,18 @@ class World:
             arm.holding = i
         if dt is not None and dt > 0.0:
             grasped = {arm.holding: arm.tip for arm in self._arms.values() if arm.holding is not None}
+            held_at = [arm.tip for arm in self._arms.values() if arm.holding is not None]
             capsules: list[tuple[ArrayLike, ArrayLike, float]] = []
             for arm in self._arms.values():
                 if not arm.posed:
                     continue
                 V = arm.T_0_V[:3, 3]
                 capsules.append((arm.T_0_F[:3, 3], V, arm.shaft_radius))
-                # a holding jaw has the thread inside it, an open one between its fingers
-                if arm.holding is None and (arm.closed or not arm.gripper):
+                # A holding jaw has the thread inside it, an open one between its fingers, and a closed, empty
+                # one at a held particle has just handed the thread over: it holds that particle's neighbours
+                # as the new holder does (as a capsule it would push them a jaw's radius away: a broken thread).
+                handed_over = any(float(np.linalg.norm(arm.tip - p)) <= self._thread.capture_radius for p in held_at)
+                if arm.holding is None and (arm.closed or not arm.gripper) and not handed_over:
                     capsules.append((V, arm.tip, arm.shaft_radius))
             tissue = (self._p, self._n) if self._tissue is not None else None
             rope.step(min(dt, ROPE_MAX_STEP), grasped=grasped, capsules=capsules, tissue=tissue)
@@ -606,9 +614,9 @@ class World:
             held = arm.holding
             if held is None:
                 continue
-            if held == last:
+            if held >= last - self._end_particles:
                 self._holder[1] = arm.name
-            if held == 0 and self.stitch[0] > 0:
+            if held <= self._end_particles and self.stitch[0] > 0:
                 self._needle_holder = arm.name
             # each segment at the held particle pulls the tip towards its other end with its tension
             for seg, far in ((held - 1, held - 1), (held, held + 1)):
@@ -743,6 +751,6 @@ class World:
             return None
         if self.rope is None:
             return THREAD_ENDS[arm.holding]
-        if arm.holding == len(self.rope.x) - 1:
+        if arm.holding >= len(self.rope.x) - 1 - self._end_particles:
             return "free"
-        return "needle" if arm.holding == 0 and self.stitch[0] > 0 else "thread"
+        return "needle" if arm.holding <= self._end_particles and self.stitch[0] > 0 else "thread"

@@ -15,7 +15,8 @@ from shared.knots import (
     crossings_of_projection,
     knot_invariant,
     linking_number,
-    strands_closed_through_tissue,
+    strand_twist,
+    throws,
 )
 from tests.curves import open_trefoil, trefoil
 
@@ -172,22 +173,38 @@ def test_the_hopf_link_links_once_its_mirror_the_other_way_and_circles_apart_not
     assert linking_number(a, b + np.array([5.0, 0.0, 0.0])) == 0
 
 
+def _exits(thread: np.ndarray) -> tuple[int, int]:
+    """Where ``_stitched_strands``' thread leaves the tissue: either side of its two points in it."""
+    deep = np.flatnonzero(np.isclose(thread[:, 2], -2e-3))
+    return int(deep[0]) - 1, int(deep[-1]) + 1
+
+
+@pytest.mark.parametrize("ends", ["as laid", "apart", "crossed"])
 @pytest.mark.parametrize("half_twists", [0, 1, 2, 3, 4, 5])
-def test_the_strands_of_a_stitch_link_once_per_full_wrap_of_one_about_the_other(half_twists: int) -> None:
-    """A throw is a full wrap: the strands closed through the tissue each on its own link once per full turn of
-    the twist (a half turn only swaps them), though the whole thread closed through the tissue stays unknotted."""
+def test_a_throw_is_a_full_wrap_of_the_strands_whichever_way_their_ends_lie(half_twists: int, ends: str) -> None:
+    """Strands twisted by h half turns wrap h / 2 turns, and a full wrap is a throw: a half turn only swaps them.
+    The whole thread closed through the tissue stays unknotted all the while (the strands untwist through the
+    stitch), which is why a throw needs an invariant of its own."""
     thread = _stitched_strands(half_twists)
-    deep = np.flatnonzero(np.isclose(thread[:, 2], -2e-3))  # the stitch's two points in the tissue
-    exits = (int(deep[0]) - 1, int(deep[-1]) + 1)
-    first, second = strands_closed_through_tissue(thread, exits, [0.0, 0.0, 0.0], [0.0, 0.0, 1.0])
-    assert abs(linking_number(first, second)) == half_twists // 2
+    shift = {"as laid": 0.0, "apart": 3e-3, "crossed": -3e-3}[ends]
+    thread[0, 1] += shift  # the needle's end and the loose end moved apart, or past each other, across the twist
+    thread[-1, 1] -= shift
+    exits = _exits(thread)
+    assert abs(strand_twist(thread, exits)) == pytest.approx(half_twists / 2, abs=0.2)
+    assert throws(thread, exits) == half_twists // 2
     assert knot_invariant(closed_through_tissue(thread, [0.0, 0.0, 0.0], [0.0, 0.0, 1.0])).alexander == UNKNOT
 
 
-def test_curves_that_touch_have_no_linking_number_and_an_exit_at_an_end_is_refused() -> None:
+def test_the_twist_turns_with_the_wrap_and_bad_exits_are_refused() -> None:
+    twist = strand_twist(_stitched_strands(4), _exits(_stitched_strands(4)))
+    mirrored = _stitched_strands(4) * [1.0, -1.0, 1.0]
+    assert strand_twist(mirrored, _exits(mirrored)) == pytest.approx(-twist, abs=1e-9)
+    with pytest.raises(InvalidInput) as e:
+        strand_twist(_stitched_strands(2), (1, 5))
+    assert e.value.field == "exits"
+
+
+def test_curves_that_touch_have_no_linking_number() -> None:
     a = _circle([0, 0, 0], [1, 0, 0], [0, 1, 0])
     with pytest.raises(InvalidInput):
         linking_number(a, a)
-    with pytest.raises(InvalidInput) as e:
-        strands_closed_through_tissue(_stitched_strands(2), (0, 5), [0.0, 0.0, 0.0], [0.0, 0.0, 1.0])
-    assert e.value.field == "exits"

@@ -111,7 +111,8 @@ def test_pulled_beyond_its_strength_the_thread_breaks_and_goes_slack() -> None:
             broke_at = k
     assert broke_at is not None
     assert int((~s.alive).sum()) == 1
-    assert s.pull_tension() < 0.05
+    # both pieces relax (3 % strain before the break; the pull is 0 by construction once a segment is gone)
+    assert float(np.abs(s.strain[s.alive]).max()) < 2e-3
     # what was pulled past the strength: the stretch when it broke, at EA = 100 N over 50 mm, was about 1.5 mm
     assert 1.2e-3 < 1e-5 * broke_at < 2.0e-3
 
@@ -193,6 +194,10 @@ def test_bad_input_is_refused_with_its_field() -> None:
     s = _straight()
     with pytest.raises(InvalidInput) as e:
         s.grasp(51)
+    assert e.value.field == "particle"
+    s.pin(0)
+    with pytest.raises(InvalidInput, match="pinned") as e:
+        s.grasp(0)  # the tissue holds it
     assert e.value.field == "particle"
     with pytest.raises(InvalidInput) as e:
         s.step(DT, grasped={3: [0.0, 0.0, 0.0]})  # not grasped

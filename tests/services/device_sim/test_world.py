@@ -539,7 +539,8 @@ def test_a_rope_pulled_taut_from_its_stitch_pulls_the_jaw_back_and_breaks_at_its
     _move(d, t, 40, arm1=lambda f: (taut + f * (far - taut), 0.0))
     s = _state(d.world)
     assert s["thread"]["broken"] is True
-    assert s["thread"]["tension"] == 0.0 and np.allclose(d.world.forces()["arm1"], 0.0, atol=1e-9)
+    assert float(np.abs(rope.strain[rope.alive]).max()) < 1e-2  # the pieces relaxed (4 % strain before)
+    assert np.allclose(d.world.forces()["arm1"], 0.0, atol=1e-9)
 
 
 def test_a_closed_jaw_pressed_onto_the_rope_pushes_it_aside_and_an_open_one_lets_go() -> None:
@@ -605,4 +606,28 @@ def test_a_rope_with_the_needles_strand_runs_from_the_needle_through_the_stitch_
     s = _state(d.world)
     assert s["arms"]["arm1"]["holding"] == "needle" and s["thread"]["needle"]["holder"] == "arm1"
     assert s["thread"]["held"]["arm1"] == 0 and s["thread"]["stitch"] == [a, b]
-    assert not a <= s["thread"]["held"].get("arm2", -1) <= b
+    assert "arm2" in s["thread"]["held"] and not a <= s["thread"]["held"]["arm2"] <= b
+
+
+def test_a_handover_of_the_rope_leaves_it_whole_and_a_grasp_near_the_end_holds_the_end() -> None:
+    """The jaw that handed the thread over stays closed and empty at the particle the other one now holds: it must
+    not push that particle's neighbours a jaw's radius away."""
+    d = _Driver(_rope_cell())
+    rope = d.world.rope
+    assert rope is not None
+    near_end = rope.x[-3] + 0.001 * UP  # 2 mm from the free end: the nearest particle is not the last
+    d.at(0.0, arm1=(near_end, OPEN))
+    d.at(0.01, arm1=(near_end, 0.0))
+    s = _state(d.world)
+    assert s["thread"]["held"]["arm1"] == len(rope.x) - 3
+    assert s["arms"]["arm1"]["holding"] == "free" and s["thread"]["holders"]["free"] == "arm1"
+    # arm2 closes on the same particle: it takes it over; arm1 stays closed, empty, where it was
+    d.at(0.02, arm1=(near_end, 0.0), arm2=(near_end, OPEN))
+    d.at(0.03, arm1=(near_end, 0.0), arm2=(near_end, 0.0))
+    assert _state(d.world)["thread"]["held"] == {"arm2": len(rope.x) - 3}
+    _move(d, 0.03, 40, arm1=lambda f: (near_end, 0.0), arm2=lambda f: (near_end, 0.0))
+    assert not rope.broken
+    # no segment pushed out of the old jaw (which stretched the held particle's neighbours 300 %); what is left
+    # is the end beyond the grasp, bent against the tissue (8 %, outside every span: it pulls on nothing)
+    assert float(np.abs(rope.strain).max()) < 0.15
+    assert rope.pull_tension() < 0.5  # what a resting rope reads here; several newtons with the old jaw pushing

@@ -14,6 +14,7 @@ import { EVENT_COLOURS, datasets, loadEvents, loadTrajectories } from "../cell3d
 export const title = "Cell";
 
 const THREAD_POLL_MS = 200;
+const THREAD_RETRY_MS = 2000;
 const STATE_CLASS = { ENABLED: "ok", DISABLED: "off", PAUSED: "warn", FAULT: "fault" };
 
 export async function mount(root, { query }) {
@@ -92,7 +93,7 @@ export async function mount(root, { query }) {
 
   // The thread from the simulated cell's world model (GET /api/device_sim/world), a few times a second: a rope's
   // particles, or a string's two ends (where the grippers hold them). A cell without the simulator (real
-  // hardware) answers no world: the geometry's thread stays drawn as it rests, and the page stops asking.
+  // hardware) has no world (404): the geometry's thread stays drawn as it rests, and the page stops asking.
   exposed.thread = { model: null, points: 0, t: null };
   let threadTimer = null;
   let left = false; // the view was left: an answer still on its way draws nothing and asks no more
@@ -107,8 +108,9 @@ export async function mount(root, { query }) {
         Object.assign(exposed.thread, { model: th.model ?? "string", points: points.length, t: w.t, broken: !!th.broken });
       }
       threadTimer = setTimeout(pollThread, THREAD_POLL_MS);
-    } catch {
-      threadTimer = null;
+    } catch (exc) {
+      // no simulator in this system (404): stop asking; anything else (a restart, a busy machine): ask later
+      threadTimer = left || exc?.status === 404 ? null : setTimeout(pollThread, THREAD_RETRY_MS);
     }
   }
   pollThread();
