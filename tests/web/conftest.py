@@ -116,7 +116,12 @@ def _page(
                 shot_context = shooter.new_context(viewport={"width": 1400, "height": 900}, base_url=workbench.url)
                 shot = shot_context.new_page()
                 shot.goto(pg.url)
-                shot.wait_for_load_state("networkidle")
+                if "#/cell" in pg.url:
+                    # the cell view asks the simulated world for its thread five times a second, so its network
+                    # is never idle: its first drawn frame says it is there
+                    shot.wait_for_function("() => window.__aramisCell && window.__aramisCell.stats.frames > 0")
+                else:
+                    shot.wait_for_load_state("networkidle")
             try:
                 shot.screenshot(path=str(shots / f"{name}.png"), full_page=True)
                 if os.environ.get("ARAMIS_TEST_SCREENS") == "1":
