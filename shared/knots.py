@@ -42,6 +42,13 @@ Reading the answer: the unknot has ``Delta = 1`` (determinant 1), the trefoil ``
 the Alexander polynomial misses some knots, the first of them with 11 crossings, far beyond a suture's throws.
 Mirror images (a square knot against a granny's halves) have the same polynomial; the oracle does not tell them
 apart.
+
+A throw (:func:`throws`)
+-----------------------
+A single throw of a surgical knot closes into the unknot through the tissue (its strands untwist through the
+stitch), so it needs an invariant of its own: how far the stitch's two strands wrap about each other, the Gauss
+integral of the two open strands (:func:`strand_twist`); a throw is a full wrap. :func:`linking_number` is the
+same integral for closed curves, exact.
 """
 
 from __future__ import annotations
