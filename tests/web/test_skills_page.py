@@ -73,9 +73,20 @@ def test_a_skill_is_instantiated_previewed_and_executed_from_its_page(
     assert drawn["index"] == n - 1
     assert page.evaluate("() => window.__aramisSkills.thread") == []
     np.testing.assert_allclose(drawn["arms"]["arm3"]["q"], preview["joints"][-1], atol=1e-9)
+    # every message the page shows from here on, kept (a toast goes after 6 s): a run that never ends says why
+    page.evaluate(
+        """() => { window.__toastsSeen = [];
+                   new MutationObserver((ms) => ms.forEach((m) => m.addedNodes.forEach((n) =>
+                     window.__toastsSeen.push(n.textContent)))).observe(document.getElementById('toasts'),
+                                                                        {childList: true}); }"""
+    )
     page.click('button[data-action="execute"]')
     note = page.locator(".skill-run-note")
-    expect(note).to_have_attribute("data-state", "done", timeout=int((stored["duration"] + 60.0) * 1000))
+    try:
+        expect(note).to_have_attribute("data-state", "done", timeout=int((stored["duration"] + 60.0) * 1000))
+    except AssertionError as exc:
+        seen_toasts = page.evaluate("() => window.__toastsSeen")
+        raise AssertionError(f"the run did not end done; the page said: {seen_toasts}") from exc
     run = page.evaluate("() => window.__aramisSkills.run")
     seen = page.evaluate("() => window.__aramisSkills.runSeen")
     assert run["state"] == "done" and any(0.0 < s["t"] < run["duration"] for s in seen), seen

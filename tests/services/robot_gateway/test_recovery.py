@@ -357,8 +357,10 @@ async def test_a_force_above_the_limit_stops_the_arm_and_reset_and_enable_recove
     rt = await enabled_and_homed(rig)
     # Just above the tissue, where nothing touches the instrument yet: the force offset is taken there.
     await rt.move_cp(pressing_pose(cell, -0.002))
-    await wait_for(lambda: not rt.sm.is_busy, "the tip above the tissue")
-    assert tip_depth(sim) == 0.0
+    await wait_for(lambda: not rt.sm.is_busy, "the move done")
+    # the simulated servo follows the setpoint with its lag (a loaded machine lengthens it): the tip settles
+    # above the tissue, where nothing touches the instrument
+    await wait_for(lambda: tip_depth(sim) == 0.0, "the tip above the tissue")
     await wait_for(lambda: rt.channel is not None and rt.channel.force_newest is not None, "forces")
     rig.gateway.tare(ARM)
     # By the tissue's own spring the force across the shaft passes the limit ``at_limit`` deep.
