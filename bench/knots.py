@@ -5,11 +5,14 @@ Prints, after lines of its own (two spaces in front), the line read by a program
     instantiate: p50 <ms> ms p99 <ms> ms
 
 One system (the embedded default: a NATS server, SQLite, the simulated cell, the gateway, skill learning, the
-planner, one fluid worker) on free ports. The built-in knot task learns two generated demonstrations (seeds 0
-and 1, through the pipeline as a user's upload goes). Then ``--placements`` (default 100) new places: anchors
-drawn uniformly on the tissue within ``--radius`` (default 15 mm) of where the demonstrations tied the knot,
-each turned by a yaw drawn from +-20 degrees, the tracks planned ahead from the demonstrations' starts. Each is
-one ``POST /api/skill_learning/tasks/<id>/skills`` through the frontend, timed from the request to the answer:
+planner, one fluid worker) on free ports. The built-in knot task learns two generated demonstrations (seeds 0 and
+1, through the pipeline as a user's upload goes), laid out for the cell's jaws' ends (``jaws`` of the generator:
+the recorded tip is V, and the jaws' ends are where the story puts the thread; ``--layout tips``: the generator's
+default, laid out for the recorded tips). Then ``--placements`` (default 100)
+new places: anchors drawn uniformly on the tissue within ``--radius`` (default 15 mm) of where the demonstrations
+tied the knot, each turned by a yaw drawn from +-20 degrees, the tracks planned ahead from the demonstrations'
+starts. Each is one ``POST /api/skill_learning/tasks/<id>/skills`` through the frontend, timed from the request
+to the answer:
 the knowledge base, the instantiation with every 2-D primitive at the fluid worker over the bus, and the
 planner's checks of every sample (inverse kinematics, limits, port, whole-cell collision). The first request,
 which warms the fluid worker's compiled kernels, is made before and not counted.
@@ -58,6 +61,7 @@ import numpy as np
 
 from services.device_sim.lockstep import JointTrack, KnotVerdict, execute_in_world, judge_knot, perturbed_cell
 from services.device_sim.world import World
+from services.skill_learning.core.demonstration import cell_jaws
 from shared.cell import load_cell, parse_cell
 
 SERVICES = {"device_sim", "robot_gateway", "frontend", "skill_learning", "planner", "fluid_worker"}
@@ -125,7 +129,7 @@ def run(n: int, radius: float, seed: int, args: argparse.Namespace) -> list[str]
     with tempfile.TemporaryDirectory(prefix="aramis-bench-knots-") as tmp:
         with running_system(Path(tmp), services=SERVICES, deadline=240.0) as system:
             with httpx.Client(base_url=system.url, timeout=120.0) as api:
-                task = learn_knot(api)
+                task = learn_knot(api, jaws=cell_jaws(load_cell("aramis")) if args.layout == "jaws" else None)
                 starts = learned_starts(api, task)
                 url = f"/api/skill_learning/tasks/{task}/skills"
                 warm = api.post(url, json={"starts": starts})
@@ -188,6 +192,12 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--calibration-deg", type=float, default=0.5, help="mount rotation of each robot, degrees")
     parser.add_argument("--play", type=float, default=0.01, help="backlash of the instrument joints, rad")
     parser.add_argument("--execute-refused", type=int, default=0, help="execute this many refused ones anyway")
+    parser.add_argument(
+        "--layout",
+        choices=("jaws", "tips"),
+        default="jaws",
+        help="demonstrations laid out for the jaws' ends (default) or for the recorded tips (the generator's default)",
+    )
     args = parser.parse_args(argv)
     with one_thread():
         out = run(args.placements, args.radius, args.seed, args)

@@ -10,9 +10,21 @@ only, never to the planner's model: :func:`perturbed_cell` moves each robot's mo
 rotation of the given sizes in random directions, and ``play`` adds to each instrument joint an offset that
 stays until that joint reverses (a backlash: the joint lags its command by up to ``play`` on every reversal).
 
+The rotation turns the mount about the arm's port, not about the mount itself. The thesis calibrates every
+robot against one reference robot in the workspace (3.3.6, eq. 3.7: "rotational errors usually do not exceed
+one angular degree" is what that calibration removes) and reports what is left as the absolute accuracy at the
+instruments, 1-3 mm (6.2). A fit to measurements taken at the work site is best there; its residual rotation
+pivots about it. Turned about the mount instead, 2 mm and 0.5 degrees moved the jaws by 8-10 mm on average
+(up to 13 mm: a 1.3 m lever) and put the shaft 8 mm off its port, not the accuracy the thesis reports; about
+the port they move the jaws by 2.0-2.4 mm on average, at most 3.2 mm (20 draws per arm, decision 0029).
+
 The judge (:func:`judge_knot`) decides by topology, then by what a surgeon checks:
 
-1. the thread is not broken;
+1. the thread is not broken, and its simulation stayed stable: fewer than :data:`UNSTABLE_STEPS` steps needed
+   more substeps than the rope's ``max_substeps`` (:mod:`services.device_sim.suture`). A thread that ran away
+   proves nothing either way, and it costs: squeezed between two instruments in collision, one ran at 38 m/s
+   and more for hundreds of steps, each of them a second. A pull that snaps the thread taut needs the cap
+   once or twice (the throw tests: one step of 2 ms at 524 substeps' worth); the run stops at the 25th;
 2. it holds a knot or a throw. A *knot*: the whole thread closed through the tissue
    (:func:`shared.knots.closed_through_tissue`) is knotted (:func:`shared.knots.knot_invariant`: a square or
    granny knot, an overhand knot in one strand). A *throw*: the two strands of the stitch wrap a full turn about
@@ -49,6 +61,9 @@ from shared.kinematics.transforms import (
     matrix_from_euler_zyx,
 )
 from shared.knots import KnotInvariant, closed_through_tissue, knot_invariant, throws
+
+#: Steps beyond the rope's substep cap after which a run stops and its thread counts as unstable (module docstring).
+UNSTABLE_STEPS = 400
 
 __all__ = ["JointTrack", "KnotVerdict", "LockstepRun", "execute_in_world", "judge_knot", "perturbed_cell"]
 
@@ -99,15 +114,20 @@ class LockstepRun:
 def perturbed_cell(
     cell: CellConfig, rng: np.random.Generator, *, translation: float, rotation_deg: float
 ) -> CellConfig:
-    """``cell`` with each robot's mount moved by ``translation`` m and turned by ``rotation_deg`` degrees, each
-    in a random direction (the calibration error of the arms' bases: module docstring)."""
+    """``cell`` with each robot's mount moved by ``translation`` m and turned by ``rotation_deg`` degrees about the
+    arm's port (the world's own port; a mount without a port turns about itself), each in a random direction: the
+    error left by the calibration of the arms' bases (module docstring)."""
     data = cell.model_dump()
+    ports = {p.name: np.asarray(p.position, dtype=np.float64) for p in cell.ports}
     for arm in data["arms"]:
         mount = arm["mount"]
+        position = np.asarray(mount["position"], dtype=np.float64)
+        pivot = ports.get(arm.get("port") or "", position)
         d = rng.normal(size=3)
-        mount["position"] = (np.asarray(mount["position"]) + translation * d / np.linalg.norm(d)).tolist()
         axis = rng.normal(size=3)
         turn = matrix_from_axis_angle(axis / np.linalg.norm(axis), math.radians(rotation_deg))
+        moved = pivot + turn @ (position - pivot) + translation * d / np.linalg.norm(d)
+        mount["position"] = moved.tolist()
         R = turn @ matrix_from_euler_zyx(*mount["euler_zyx"])
         mount["euler_zyx"] = [float(a) for a in euler_zyx_from_matrix(R)]
     return parse_cell(data)
@@ -138,7 +158,8 @@ def execute_in_world(
     settle: float = 0.2,
 ) -> LockstepRun:
     """Step ``world`` through ``tracks`` every ``dt`` s from their first time to their last, then ``settle`` s
-    holding the last samples; instrument joints through ``play`` rad of backlash (module docstring). A jaw closed
+    holding the last samples; instrument joints through ``play`` rad of backlash (module docstring). A rope that
+    needs more than its ``max_substeps`` in :data:`UNSTABLE_STEPS` steps ends the run there. A jaw closed
     at the first update within the capture radius of the thread holds it from the start (the world counts the first
     update as closing): the task's initial condition "holds the thread end"."""
     if not tracks:
@@ -162,6 +183,8 @@ def execute_in_world(
             if inst is not None:
                 inst_joints[name] = lash[name](inst) if play > 0.0 else inst
         world.update(t - t0, arm_joints, inst_joints)
+        if world.rope is not None and world.rope.capped_steps >= UNSTABLE_STEPS:
+            break  # the thread ran away: nothing after this tells (the judge says "thread unstable")
         if world.rope is not None:
             max_pull = max(max_pull, world.rope.pull_tension())
             holder = world.free_end_holder()
@@ -191,6 +214,8 @@ def judge_knot(run: LockstepRun, *, learned_force: float) -> KnotVerdict:
         raise InvalidInput("the world's thread is not a rope: no knot can be judged", field="world.thread.model")
     if rope.broken:
         return KnotVerdict(False, "thread broken", None)
+    if rope.capped_steps >= UNSTABLE_STEPS:
+        return KnotVerdict(False, "thread unstable", None)
     state = world.state()
     tissue = state["tissue"]
     point, normal = (tissue["point"], tissue["normal"]) if tissue is not None else (rope.x[0], [0.0, 1.0, 0.0])

@@ -59,6 +59,15 @@ Choices (and the numbers behind them):
 * **Substeps** are chosen per step so that no particle moves more than ``r / 2`` in one (a crossing in one
   substep cannot be seen, so the motion per substep must stay below the thread's thickness); at least
   ``substeps``.
+* **At most ``max_substeps``** (512) for the particles' speed (the jaws' travel, bounded by the servo's speed
+  limits, always gets its own). A thread squeezed between two capsules that overlap (two instruments in
+  collision, which the planner's checks refuse but a perturbed world can still reach) is pushed both ways every
+  substep; its particles then ran away (38 m/s after 10 steps, still rising), and the substeps that follow their
+  speed made one lockstep run of 18 s take over 15 minutes. Beyond the cap crossings may go unseen, so each such
+  step is counted (:attr:`Suture.capped_steps`); the lockstep run stops at the first, and the knot judge takes
+  no knot from it. The cap sits at what physics asks at the most: a thread that breaks at 3 % strain recoils at
+  about 37 m/s (the strain times the wave speed ``sqrt(EA / density)``, 1250 m/s), about 500 substeps of a 1 ms
+  step; the runaway reached 1000 of a 2 ms step.
 * **Particles only against capsules.** A segment is shorter than an instrument's radius (1 mm against 2.5 mm and
   more), so a capsule cannot pass between two particles.
 * **No friction.** A knot's topology does not need it: two strands that cannot pass each other keep the knot
@@ -100,6 +109,7 @@ class SutureParams:
     gravity: tuple[float, float, float] = (0.0, 0.0, -9.81)
     breaking_force: float = 10.0  # N
     substeps: int = 8  # at least this many per step
+    max_substeps: int = 512  # at most this many per step (module docstring: a thread gone unstable)
     tension_resolution: float = 0.05  # N: a jaw moves at most this much tension's strain per substep
     iterations: int = 1  # projections of every constraint per substep
     self_contact: bool = True
@@ -123,6 +133,10 @@ class SutureParams:
             raise InvalidInput(f"iterations must be >= 1, got {self.iterations}", field="iterations")
         if self.substeps < 1:
             raise InvalidInput(f"substeps must be >= 1, got {self.substeps}", field="substeps")
+        if self.max_substeps < self.substeps:
+            raise InvalidInput(
+                f"max_substeps must be >= substeps ({self.substeps}), got {self.max_substeps}", field="max_substeps"
+            )
         if 2.0 * self.radius >= self.segment:
             # Segments two apart are one segment length apart on a straight thread; thicker than that, a straight
             # thread would push against itself.
@@ -498,6 +512,8 @@ class Suture:
         self._w_free = 1.0 / mass
         self.w = np.full(n, self._w_free)
         self.alive = np.ones(n - 1, dtype=np.bool_)
+        #: Steps that needed more than ``max_substeps`` (a thread gone unstable; module docstring).
+        self.capped_steps = 0
         #: Tension of each segment after the last step, N (module docstring).
         self.tension = np.zeros(n - 1)
         #: Strain of each segment after the last step (its length over its rest length, less one).
@@ -635,7 +651,11 @@ class Suture:
         # no crossing unseen (a free particle's motion), and the jaws' travel fine enough for the tension
         # (module docstring)
         per_substep = prm.tension_resolution * prm.segment / prm.axial_stiffness
-        sub = max(prm.substeps, math.ceil(speed / (0.5 * prm.radius)), math.ceil(travel / per_substep))
+        by_speed = math.ceil(speed / (0.5 * prm.radius))
+        if by_speed > prm.max_substeps:  # the jaws' travel is bounded by the servo; the particles' speed is not
+            self.capped_steps += 1
+            by_speed = prm.max_substeps
+        sub = max(prm.substeps, by_speed, math.ceil(travel / per_substep))
         h = dt / sub
         if prm.self_contact:
             n_pairs = self._find_pairs(motion)

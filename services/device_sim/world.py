@@ -81,8 +81,10 @@ free end, in a U where it is longer than the ends are apart. Every update:
   releases it, and a gripper closing on a particle another one holds takes it over;
 * the rope steps ``dt`` (at most ``ROPE_MAX_STEP``) with the grasped particles moved to their tips, against every
   posed instrument's shaft (a capsule from the flange F to V, ``collision.shaft_diameter`` thick) and its jaw (V
-  to the tip) where that jaw is closed and holds nothing (an open jaw has the thread between its fingers, a
-  holding one inside them), and against the tissue plane; gravity is ``-9.81 m/s^2`` along frame 0's y;
+  to the tip) where that jaw is closed and holds nothing (a holding one has the thread inside it); an open jaw
+  that holds nothing is its two fingers, capsules of :data:`FINGER_RADIUS` from V to each jaw tip, so that a
+  thread can lie between them and still wrap them (a thread wound about an open jaw caught on nothing before:
+  no throw); and against the tissue plane; gravity is ``-9.81 m/s^2`` along frame 0's y;
 * each holding tip is pulled by the rope's segments at its particle with their tension (the span's, module
   docstring of the suture), towards their other ends: the thread force of the gauges and :meth:`World.forces`.
 
@@ -167,6 +169,9 @@ FRICTION_SPEED = 1e-3
 #: Frame 0's up (thesis 3.3.3: Coin orientation, y up); the rope's gravity points the other way.
 UP = np.array([0.0, 1.0, 0.0])
 GRAVITY = 9.81
+#: m: an open jaw's finger, to the rope (a 5 mm needle driver's fingers are about 2 mm wide where they meet the
+#: thread); a closed one is the instrument's tube, of the shaft's radius.
+FINGER_RADIUS = 1e-3
 #: The longest time one update steps the rope, s: after a stall the thread catches up at this pace instead of
 #: taking one step as long as the stall.
 ROPE_MAX_STEP = 0.05
@@ -602,6 +607,10 @@ class World:
                 handed_over = any(float(np.linalg.norm(arm.tip - p)) <= self._thread.capture_radius for p in held_at)
                 if arm.holding is None and (arm.closed or not arm.gripper) and not handed_over:
                     capsules.append((V, arm.tip, arm.shaft_radius))
+                elif arm.holding is None and arm.gripper and not arm.closed:
+                    # an open jaw: its two fingers, with the thread free to lie between them
+                    capsules.append((V, arm.jaw_tips[0].copy(), FINGER_RADIUS))
+                    capsules.append((V, arm.jaw_tips[1].copy(), FINGER_RADIUS))
             tissue = (self._p, self._n) if self._tissue is not None else None
             rope.step(min(dt, ROPE_MAX_STEP), grasped=grasped, capsules=capsules, tissue=tissue)
         self.thread_ends[0] = rope.x[self.stitch[1]]

@@ -89,6 +89,15 @@ Invalid variants (:class:`Variant`), for the rejection tests:
   turning points in that winding (the out-of-plane wave moves the heading's
   extrema about; right.1's maximum, before the wave, stays).
 
+Jaws' ends (``jaws``): the cell records an instrument's tip as V, the base of its jaws (``T_0_V``), while a
+gripper holds the thread at its jaws' end, ``jaw_length`` further along the instrument. By default the story
+above is laid out for the recorded tips themselves (the pipeline's tests were built on it). With ``jaws`` it is
+laid out for the jaws' ends, and each recorded sample is the V of a straight instrument (wrist and yaw 0, as the
+skills hold them) through its port: ``V = g - jaw_length (g - port) / |g - port|``. The truth is taken from
+those recorded paths. Choice: straight, since the tracks carry no orientation (5.7.3). Two places change with
+the layout: the right winds about the middle of the left's jaws, not their end (a loop about the end alone let
+the thread slip off it: no throw in the rope world), and the left closes 1.5 mm beside the assistant's jaws, not 3 mm.
+
 An optional rigid transform (``transform``, 4x4) moves the whole
 demonstration (positions and force vectors), for the invariance tests of
 feature extraction; note that turning points refer to the y-axis, so only a
@@ -110,6 +119,7 @@ import numpy.typing as npt
 from services.skill_learning.core.builtin_tasks import ASSISTANT_STRAIN_N
 from services.skill_learning.core.events import TrackData
 from services.skill_learning.core.tasks import EventType, Extremum
+from shared.cell import CellConfig
 from shared.errors import InvalidInput
 
 FloatArray = npt.NDArray[np.float64]
@@ -439,6 +449,47 @@ def _heading_extremum(t: FloatArray, clean: FloatArray, t_lo: float, t_hi: float
     return float(t[sel[k]])
 
 
+def cell_jaws(cell: CellConfig) -> dict[str, tuple[list[float], float]]:
+    """Per track, the port and the jaw length of the instrument at the port of the track's name (the ARAMIS cell's
+    ports are named right, left and assistant), for :func:`knot_tying_demonstration`'s ``jaws``."""
+    out: dict[str, tuple[list[float], float]] = {}
+    ports = {p.name: list(p.position) for p in cell.ports}
+    for track in TRACKS:
+        arm = next((a for a in cell.arms if a.port == track and a.instrument is not None), None)
+        if arm is None or track not in ports:
+            raise InvalidInput(f"cell {cell.name!r} has no instrument at a port named {track!r}", field="cell.ports")
+        assert arm.instrument is not None
+        out[track] = (ports[track], float(arm.instrument.jaw_length))
+    return out
+
+
+def _jaw_bases(
+    jaws: Mapping[str, tuple[npt.ArrayLike, float]] | None,
+) -> dict[str, Callable[[FloatArray], FloatArray]] | None:
+    """Per track, the map from the jaws' end to V on a straight instrument through its port (module docstring)."""
+    if jaws is None:
+        return None
+    missing = [k for k in TRACKS if k not in jaws]
+    if missing:
+        raise InvalidInput(f"jaws: no port and jaw length for {', '.join(missing)}", field="jaws")
+    out: dict[str, Callable[[FloatArray], FloatArray]] = {}
+    for k in TRACKS:
+        port = np.asarray(jaws[k][0], dtype=np.float64)
+        length = float(jaws[k][1])
+        if port.shape != (3,) or not np.all(np.isfinite(port)):
+            raise InvalidInput(f"jaws.{k}: the port must be 3 finite numbers", field=f"jaws.{k}")
+        if not (math.isfinite(length) and length >= 0.0):
+            raise InvalidInput(f"jaws.{k}: the jaw length must be >= 0, got {length}", field=f"jaws.{k}")
+
+        def base(g: FloatArray, port: FloatArray = port, length: float = length) -> FloatArray:
+            d = g - port[None, :]
+            out: FloatArray = g - length * d / np.linalg.norm(d, axis=1, keepdims=True)
+            return out
+
+        out[k] = base
+    return out
+
+
 # --- the demonstration ---------------------------------------------------------------------------------------------
 
 
@@ -451,6 +502,7 @@ def knot_tying_demonstration(
     force_threshold: float = ASSISTANT_STRAIN_N,
     transform: npt.ArrayLike | None = None,
     hesitation: float = 1.0,
+    jaws: Mapping[str, tuple[npt.ArrayLike, float]] | None = None,
 ) -> Demonstration:
     """A bimanual knot-tying demonstration of the built-in task (thesis 5.6) with its ground truth.
 
@@ -465,6 +517,10 @@ def knot_tying_demonstration(
                       final rests, the wait before the close) by this factor, e.g. for a minute-long
                       demonstration to time the pipeline on; the moves keep their speed, since moves
                       slowed to a few mm/s would themselves stay within a movement cluster's radius
+    jaws            : per track, its instrument's port (m, frame 0) and jaw length (m), e.g.
+                      :func:`cell_jaws`: the story is then laid out for the jaws' ends (where a
+                      gripper holds the thread) and the recorded tip is V, the jaws' base, as the
+                      cell records it (module docstring, "Jaws' ends")
     """
     try:
         variant = Variant(variant)
@@ -482,6 +538,7 @@ def knot_tying_demonstration(
         raise InvalidInput(f"Expected force_threshold > 0, got {force_threshold}", field="force_threshold")
     if not (math.isfinite(hesitation) and hesitation >= 1.0):
         raise InvalidInput(f"Expected hesitation >= 1 and finite, got {hesitation}", field="hesitation")
+    bases = _jaw_bases(jaws)
     T: FloatArray | None = None
     if transform is not None:
         T = np.asarray(transform, dtype=np.float64)
@@ -534,12 +591,18 @@ def knot_tying_demonstration(
 
     # right.1 + right.2: sidestep over the left tip, then wind about it.
     t_r = m.t1 + reaction()
-    rel = right.start - center
+    # The right winds about the left's jaws: where its jaws' end is, by default; laid out for the jaws' ends, about
+    # their middle, so that the jaws pierce the loop and the thread wraps them instead of slipping off their end.
+    wind_center = center
+    if jaws is not None:
+        port_l, length_l = np.asarray(jaws["left"][0], dtype=np.float64), float(jaws["left"][1])
+        wind_center = center - 0.5 * length_l * (center - port_l) / np.linalg.norm(center - port_l)
+    rel = right.start - wind_center
     r0 = float(np.hypot(rel[0], rel[1]))
     phi0 = math.atan2(rel[1], rel[0])
     turns = float(rng.uniform(1.25, 1.4))
     phi1 = math.pi + 2 * math.pi * turns
-    flat = _spiral(center, r0, phi0, phi1, WIND_RADIUS)
+    flat = _spiral(wind_center, r0, phi0, phi1, WIND_RADIUS)
 
     def shaped(u: FloatArray) -> FloatArray:
         out = flat(u)
@@ -628,7 +691,10 @@ def knot_tying_demonstration(
     # left.4: reach and grab.
     t_l4 = a2.t1 + reaction()
     a, b = warp()
-    l4 = _Move(t_l4, t_l4 + dur(0.8), _line(left.end_point(), deliver + np.array([-0.003, 0.0, 0.0])), a, b)
+    # beside the assistant's jaws (laid out for the jaws' ends: closer, within the world's capture radius of the end
+    # that those jaws hold)
+    beside = np.array([-0.0015 if jaws is not None else -0.003, 0.0, 0.0])
+    l4 = _Move(t_l4, t_l4 + dur(0.8), _line(left.end_point(), deliver + beside), a, b)
     left.add(l4)
     rests.append(("left", l4.t1, l4.t1, None, "reached the thread"))
     t_close = l4.t1 + hesitation * float(rng.uniform(0.15, 0.3))
@@ -676,6 +742,13 @@ def knot_tying_demonstration(
     t = t_grid[t_grid <= t_stop].copy()
     n = t.shape[0]
     clean = {k: tr.sample(t) for k, tr in tracks.items()}
+    if bases is not None:
+        clean = {k: bases[k](p) for k, p in clean.items()}
+        # the turning point that ends right.1, on the recorded (V) path
+        phi_v = phi0 + spiral_u(wind.u(t)) * (phi1 - phi0)
+        near = (t >= wind.t0) & (t <= wind.t1) & (np.abs(phi_v - math.pi) < 0.4)
+        t_max = _heading_extremum(t[near], clean["right"][near], -np.inf, np.inf, Extremum.MAX)
+        boundaries["right.1"] = t_max
 
     # forces
     force = {k: np.zeros((n, 3)) for k in tracks}

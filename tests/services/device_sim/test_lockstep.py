@@ -8,7 +8,14 @@ from typing import Any
 import numpy as np
 import pytest
 
-from services.device_sim.lockstep import JointTrack, _Backlash, execute_in_world, judge_knot, perturbed_cell
+from services.device_sim.lockstep import (
+    UNSTABLE_STEPS,
+    JointTrack,
+    _Backlash,
+    execute_in_world,
+    judge_knot,
+    perturbed_cell,
+)
 from services.device_sim.suture import Suture
 from services.device_sim.world import World
 from shared.cell import CellConfig, parse_cell
@@ -64,16 +71,21 @@ def _knotted_world(breaking_force: float) -> tuple[World, CellConfig]:
     return world, cell
 
 
-def test_an_overhand_knot_pulled_tight_by_a_planned_motion_is_judged_tied() -> None:
-    world, cell = _knotted_world(breaking_force=50.0)
+def _tightening(world: World, cell: CellConfig) -> dict[str, JointTrack]:
+    """arm1 grasping the knotted rope's free end and drawing it along its tail by what the loose knot leaves
+    between its ends, less what a tight one keeps (~4 mm) and its stretch, in 1.5 s."""
     rope = world.rope
     assert rope is not None
     free = rope.x[-1].copy()
     tail = (rope.x[-1] - rope.x[-2]) / np.linalg.norm(rope.x[-1] - rope.x[-2])
-    # what the loose knot leaves between its ends, less what a tight one keeps (~4 mm) and its stretch
     slack = rope.length - float(np.linalg.norm(free - rope.x[0]))
     end = free + (slack - 3.5e-3) * tail
-    run = execute_in_world(world, {"arm1": _track(cell, "arm1", _grasp_and_pull(free, end, 1.5), 1.5)})
+    return {"arm1": _track(cell, "arm1", _grasp_and_pull(free, end, 1.5), 1.5)}
+
+
+def test_an_overhand_knot_pulled_tight_by_a_planned_motion_is_judged_tied() -> None:
+    world, cell = _knotted_world(breaking_force=50.0)
+    run = execute_in_world(world, _tightening(world, cell))
     verdict = judge_knot(run, learned_force=1.0)
     assert verdict.tied, verdict
     assert verdict.invariant is not None and verdict.invariant.alexander == TREFOIL
@@ -83,16 +95,31 @@ def test_an_overhand_knot_pulled_tight_by_a_planned_motion_is_judged_tied() -> N
 
 def test_the_same_pull_with_a_weak_thread_breaks_it_and_the_judge_says_so() -> None:
     world, cell = _knotted_world(breaking_force=0.5)
-    rope = world.rope
-    assert rope is not None
-    free = rope.x[-1].copy()
-    tail = (rope.x[-1] - rope.x[-2]) / np.linalg.norm(rope.x[-1] - rope.x[-2])
-    slack = rope.length - float(np.linalg.norm(free - rope.x[0]))
-    run = execute_in_world(
-        world, {"arm1": _track(cell, "arm1", _grasp_and_pull(free, free + (slack - 3.5e-3) * tail, 1.5), 1.5)}
-    )
+    run = execute_in_world(world, _tightening(world, cell))
     verdict = judge_knot(run, learned_force=0.2)
     assert not verdict.tied and verdict.reason == "thread broken"
+
+
+def test_a_thread_that_runs_away_ends_the_run_and_is_judged_unstable() -> None:
+    """The tied pull above from a thread whose particles are thrown at 50 m/s every step (as one squeezed between
+    two instruments in collision was): each step needs more substeps than the rope allows, the run stops after
+    UNSTABLE_STEPS of them, and the judge takes no knot from it."""
+    world, cell = _knotted_world(breaking_force=50.0)
+    rope = world.rope
+    assert rope is not None
+    tracks = _tightening(world, cell)
+    runaway = rope.step
+
+    def step(dt: float, **kw: Any) -> None:  # the particles keep being thrown, as the squeezed thread's were
+        rope.v[1:-1] = [50.0, 0.0, 0.0]
+        runaway(dt, **kw)
+
+    rope.step = step  # type: ignore[method-assign]
+    run = execute_in_world(world, tracks)
+    assert rope.capped_steps == UNSTABLE_STEPS  # the run stopped there
+    assert run.max_pull < 1.0  # before the pull tightened anything
+    verdict = judge_knot(run, learned_force=1.0)
+    assert not verdict.tied and verdict.reason == "thread unstable"
 
 
 def test_a_thread_only_lifted_is_no_knot() -> None:
@@ -114,14 +141,17 @@ def test_the_judge_needs_a_rope() -> None:
     assert e.value.field == "world.thread.model"
 
 
-def test_a_perturbed_cell_moves_every_mount_by_the_sizes_asked_and_nothing_else() -> None:
+def test_a_perturbed_cell_turns_every_mount_about_its_port_and_moves_it_by_the_sizes_asked_and_nothing_else() -> None:
     rng = np.random.default_rng(3)
     moved = perturbed_cell(ARAMIS, rng, translation=0.002, rotation_deg=0.5)
     for a, b in zip(ARAMIS.arms, moved.arms, strict=True):
         Ta, Tb = a.mount.matrix(), b.mount.matrix()
-        assert np.linalg.norm(Tb[:3, 3] - Ta[:3, 3]) == pytest.approx(0.002, rel=1e-9)
         cos = (np.trace(Tb[:3, :3] @ Ta[:3, :3].T) - 1.0) / 2.0
         assert np.degrees(np.arccos(np.clip(cos, -1.0, 1.0))) == pytest.approx(0.5, rel=1e-6)
+        # the turn pivots about the arm's port: what the robot put at its port moves by the translation alone
+        port = next(p for p in ARAMIS.ports if p.name == a.port)
+        at_port = Tb @ np.linalg.inv(Ta) @ np.append(port.position, 1.0)
+        assert np.linalg.norm(at_port[:3] - port.position) == pytest.approx(0.002, rel=1e-6)
     data: dict[str, Any] = moved.model_dump()
     for arm, original in zip(data["arms"], ARAMIS.model_dump()["arms"], strict=True):
         arm["mount"] = original["mount"]

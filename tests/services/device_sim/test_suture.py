@@ -181,6 +181,21 @@ def test_a_fast_jaw_cannot_drag_a_strand_through_another() -> None:
     assert s.x[0, 1] > 2e-3  # the other arm's free end was pushed ahead
 
 
+def test_substeps_for_the_particles_speed_stop_at_their_cap_and_every_capped_step_is_counted() -> None:
+    """Particles at 100 m/s (a thread gone unstable ran away like this) would need 1334 substeps of a 1 ms step to
+    move at most half the thickness in each; with a cap of 16 the step is counted as capped, a calm one is not,
+    and a jaw's travel still gets its substeps."""
+    s = _straight(max_substeps=16)
+    s.pin(0)
+    s.grasp(50)
+    jaw = s.x[50].copy()
+    s.step(DT, grasped={50: jaw + np.array([0.0, 1e-3, 0.0])})  # 1 mm of travel: 2000 substeps, not capped
+    assert s.capped_steps == 0
+    s.v[1:50] = [100.0, 0.0, 0.0]
+    s.step(DT, grasped={50: jaw + np.array([0.0, 1e-3, 0.0])})
+    assert s.capped_steps == 1
+
+
 def test_bad_input_is_refused_with_its_field() -> None:
     with pytest.raises(InvalidInput) as e:
         SutureParams(radius=0.6e-3)
@@ -188,6 +203,9 @@ def test_bad_input_is_refused_with_its_field() -> None:
     with pytest.raises(InvalidInput) as e:
         SutureParams(breaking_force=0.0)
     assert e.value.field == "breaking_force"
+    with pytest.raises(InvalidInput) as e:
+        SutureParams(substeps=8, max_substeps=4)
+    assert e.value.field == "max_substeps"
     with pytest.raises(InvalidInput) as e:
         Suture(np.zeros((1, 3)))
     assert e.value.field == "points"

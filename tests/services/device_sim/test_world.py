@@ -14,7 +14,7 @@ from typing import Any
 import numpy as np
 import pytest
 
-from services.device_sim.world import FRICTION_SPEED, JAW_CLOSED, World
+from services.device_sim.world import FINGER_RADIUS, FRICTION_SPEED, JAW_CLOSED, World
 from shared.cell import CellConfig, arm_kinematics, home_postures, load_cell, parse_cell
 from shared.errors import ConfigError, InvalidInput
 from shared.kinematics.chain import (
@@ -575,6 +575,29 @@ def test_a_closed_jaw_pressed_onto_the_rope_pushes_it_aside_and_an_open_one_lets
     _move(d, t + 0.005, 100, dt=0.01, arm1=lambda f: (grip + 0.02 * UP, OPEN))
     # fell back from 22 mm onto the tissue, or onto a strand lying on it (the press laid them side by side)
     assert float(rope.x[i] @ UP) < SURFACE_Y + 4 * rope.params.radius
+
+
+def test_an_open_jaws_finger_pressed_onto_the_rope_pushes_it_aside() -> None:
+    """An open jaw is two fingers to the rope (not empty space): the middle of one finger lowered onto the thread
+    leaves it outside that finger."""
+    d = _Driver(_rope_cell())
+    rope = d.world.rope
+    assert rope is not None
+    spot = rope.x[30].copy()
+    d.at(0.0, arm1=(spot + 0.02 * UP, OPEN))
+    arm = d.world._arms["arm1"]
+    middle = 0.5 * (arm.T_0_V[:3, 3] + arm.jaw_tips[0])  # the finger's middle, relative to the tip below
+    reach = middle - arm.tip
+    above, down = spot + 0.02 * UP - reach, spot - reach  # the finger's middle onto the thread
+    _move(d, 0.0, 40, arm1=lambda f: (above + f * (down - above), OPEN))
+    V, end = arm.T_0_V[:3, 3], arm.jaw_tips[0]
+    axis = (end - V) / np.linalg.norm(end - V)
+    rel = rope.x - V
+    along = np.clip(rel @ axis, 0.0, np.linalg.norm(end - V))
+    dist = np.linalg.norm(rel - along[:, None] * axis, axis=1)
+    assert dist.min() > FINGER_RADIUS + rope.params.radius - 1e-4  # outside the finger
+    assert np.linalg.norm(rope.x[30] - spot) > 0.5e-3  # pushed aside
+    assert _state(d.world)["arms"]["arm1"]["holding"] is None  # an open jaw holds nothing
 
 
 def test_a_rope_thicker_than_its_segments_is_refused_in_the_cell_file() -> None:

@@ -3,7 +3,7 @@ assistant's track as a task of its own, the arms ready (for the skill tests of t
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 
 import httpx
 import numpy as np
@@ -14,12 +14,15 @@ from services.skill_learning.demo_store import demonstration_npz
 ARMS = ("arm1", "arm2", "arm3")  # right, left, assistant: the arms at the ports of those names
 
 
-def learn_knot(api: httpx.Client, seeds: Sequence[int] = (0, 1)) -> int:
-    """The built-in knot task with the generated demonstrations of ``seeds`` imported and accepted; its id."""
+def learn_knot(
+    api: httpx.Client, seeds: Sequence[int] = (0, 1), *, jaws: Mapping[str, tuple[Sequence[float], float]] | None = None
+) -> int:
+    """The built-in knot task with the generated demonstrations of ``seeds`` imported and accepted; its id.
+    ``jaws``: laid out for the jaws' ends (:func:`~services.skill_learning.core.demonstration.cell_jaws`)."""
     tasks = api.get("/api/skill_learning/tasks").json()["data"]
     tid = next(t["id"] for t in tasks if t.get("builtin") == "knot")
     for seed in seeds:
-        npz = demonstration_npz(knot_tying_demonstration(seed), name=f"knot {seed}")
+        npz = demonstration_npz(knot_tying_demonstration(seed, jaws=jaws), name=f"knot {seed}")
         r = api.post("/api/skill_learning/datasets/import", content=npz, params={"name": f"knot {seed}"})
         assert r.status_code == 201, r.text
         r = api.post("/api/skill_learning/demonstrations", json={"task_id": tid, "dataset_id": r.json()["id"]})

@@ -18,6 +18,7 @@ from services.skill_learning.core.demonstration import (
     GroundTruth,
     TrackSamples,
     Variant,
+    cell_jaws,
     knot_tying_demonstration,
 )
 from services.skill_learning.core.tasks import EventType
@@ -257,6 +258,41 @@ def test_hesitation_stretches_the_waits_and_keeps_the_moves() -> None:
     assert [t.id for t in slow.truth.tasklets] == [t.id for t in quick.truth.tasklets]
     ends = [t.t_end for t in slow.truth.tasklets]
     assert all(b > a for a, b in itertools.pairwise(ends[:5]))  # the right track's tasklets stay in order
+
+
+def test_laid_out_for_the_jaws_ends_the_recorded_tips_are_the_jaws_bases_behind_the_same_story() -> None:
+    """With the cell's ports and jaw lengths, each recorded clean tip is V of a straight instrument whose jaws' end
+    is where the default layout puts the tip: V + jaw_length (V - port) / |V - port| gives the default back, except
+    for the two places the layout changes (module docstring): the right's winding and the left's grab."""
+    jaws = cell_jaws(load_cell("aramis"))
+    plain = knot_tying_demonstration(4)
+    based = knot_tying_demonstration(4, jaws=jaws)
+    # the right's winding is another one from its start, and the left follows it from the turning point on
+    follows = next(x.t_start for x in based.truth.tasklets if x.id == "left.2")
+    until = {"assistant": np.inf, "left": follows - 0.01, "right": 0.2}
+    for k, (port, length) in jaws.items():
+        same = based.tracks[k].t < until[k]
+        v = based.tracks[k].clean_xyz[same]
+        d = v - np.asarray(port)
+        ends = v + length * d / np.linalg.norm(d, axis=1, keepdims=True)
+        np.testing.assert_allclose(ends, plain.tracks[k].clean_xyz[same], atol=1e-12)
+        gap = np.linalg.norm(v - plain.tracks[k].clean_xyz[same], axis=1)
+        np.testing.assert_allclose(gap, length, rtol=1e-9)  # a jaw's length behind, all along
+    # the same story: the pipeline's test finds every primitive of it where its truth says (test_pipeline.py)
+    assert [x.id for x in based.truth.tasklets] == [x.id for x in plain.truth.tasklets]
+
+
+def test_jaws_must_name_every_track_with_a_port_and_a_length() -> None:
+    jaws = cell_jaws(load_cell("aramis"))
+    with pytest.raises(InvalidInput) as e:
+        knot_tying_demonstration(0, jaws={k: v for k, v in jaws.items() if k != "left"})
+    assert e.value.field == "jaws"
+    with pytest.raises(InvalidInput) as e:
+        knot_tying_demonstration(0, jaws={**jaws, "right": ([0.0, 1.0], 0.012)})
+    assert e.value.field == "jaws.right"
+    with pytest.raises(InvalidInput) as e:
+        knot_tying_demonstration(0, jaws={**jaws, "assistant": (jaws["assistant"][0], -0.01)})
+    assert e.value.field == "jaws.assistant"
 
 
 def test_hesitation_is_checked() -> None:

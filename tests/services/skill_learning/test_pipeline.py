@@ -10,11 +10,12 @@ import numpy as np
 import pytest
 
 from services.skill_learning.core.builtin_tasks import knot_tying_task
-from services.skill_learning.core.demonstration import Demonstration, Variant, knot_tying_demonstration
+from services.skill_learning.core.demonstration import Demonstration, Variant, cell_jaws, knot_tying_demonstration
 from services.skill_learning.core.features import PlanarFeatures
 from services.skill_learning.core.knowledge import KB_FORMAT, DemonstrationFeatures, knowledge_base
 from services.skill_learning.core.pipeline import PipelineResult, crop_tracks, run_pipeline
 from services.skill_learning.core.tasks import EventType, Task, TaskletType
+from shared.cell import load_cell
 from shared.errors import DemonstrationRejected, InvalidInput
 
 TOL = 0.05  # s, the issue's tolerance for primitive boundaries
@@ -51,6 +52,17 @@ def test_valid_demonstrations_give_every_primitive_within_50_ms(seed: int) -> No
     assert [p["tasklet"] for p in body["primitives"]] == list(body["features"])
     assert body["offsets"] == {"right": 0, "left": 0, "assistant": 0}
     assert len(body["events"]) == len(r.events)
+
+
+def test_a_demonstration_laid_out_for_the_jaws_ends_gives_every_primitive_within_50_ms() -> None:
+    """The knot as the cell records it when the jaws' ends tie it (the knots bench's demonstrations)."""
+    d = knot_tying_demonstration(0, jaws=cell_jaws(load_cell("aramis")))
+    r = run_pipeline(knot_tying_task(), d.track_data())
+    truth = {t.id: t for t in d.truth.tasklets}
+    assert len(r.primitives) == 15
+    for p in r.primitives:
+        assert abs(p.t_start - truth[p.tasklet].t_start) < TOL, p.tasklet
+        assert abs(p.t_end - truth[p.tasklet].t_end) < TOL, p.tasklet
 
 
 @pytest.mark.parametrize(
