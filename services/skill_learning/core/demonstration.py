@@ -95,8 +95,9 @@ above is laid out for the recorded tips themselves (the pipeline's tests were bu
 laid out for the jaws' ends, and each recorded sample is the V of a straight instrument (wrist and yaw 0, as the
 skills hold them) through its port: ``V = g - jaw_length (g - port) / |g - port|``. The truth is taken from
 those recorded paths. Choice: straight, since the tracks carry no orientation (5.7.3). Two places change with
-the layout: the right winds about the middle of the left's jaws, not their end (a loop about the end alone let
-the thread slip off it: no throw in the rope world), and the left closes 1.5 mm beside the assistant's jaws, not 3 mm.
+the layout: the right winds about the middle of the left's jaws, not their end (a loop about their end alone
+cannot catch on them), and the left closes 1.5 mm beside the assistant's jaws, not 3 mm (within the world's
+capture radius of the end those jaws hold). Decision 0029 says what the rope world does with it.
 
 An optional rigid transform (``transform``, 4x4) moves the whole
 demonstration (positions and force vectors), for the invariance tests of
