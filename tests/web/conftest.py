@@ -54,8 +54,11 @@ def chromium() -> Iterator[Any]:
     # it is started, and an asyncio test after it could not run its own.
     if CHROMIUM is None:
         pytest.skip("no Chromium found (apt-get install chromium)")
-    from playwright.sync_api import sync_playwright
+    from playwright.sync_api import expect, sync_playwright
 
+    # An expectation waits as long as an action does (the context's 20 s): its own 5 s default ran out on a
+    # loaded machine (a CI run at load 7) while the page was still connecting or had not yet seen an arm enabled.
+    expect.set_options(timeout=20_000)
     with sync_playwright() as p:
         browser = p.chromium.launch(executable_path=CHROMIUM, headless=True, args=CHROMIUM_ARGS)
         try:

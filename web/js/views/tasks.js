@@ -79,6 +79,8 @@ class TaskEditor {
       // thesis 5.7.4: the stored task's knowledge instantiated at a new place (views/skills.js)
       instantiate: button("instantiate", "Instantiate…", () => { location.hash = `#/skills/${this.meta.id}`; }),
     };
+    // nothing to instantiate until a stored task is shown (a click before the first load went to #/skills/null)
+    this.buttons.instantiate.disabled = true;
     this.buttons.undo.title = "Ctrl+Z";
     this.buttons.redo.title = "Ctrl+Shift+Z";
     this.relationType = h("select", { id: "relation-type", title: "the relation a drag from a tasklet's handle draws" },
@@ -414,13 +416,15 @@ class TaskEditor {
   }
 
   render() {
+    const view = this.root.querySelector(".tasks-view");
+    if (!view) return; // the view was left while its task was loading
     this.sanitizeSelection();
     const task = this.doc.task;
     const groups = this.groups();
     this.heading.textContent = task.name || "(no name)";
     this.dirtyMark.textContent = this.readonly ? "" : this.dirty ? (this.meta.id == null ? "● not stored yet" : "● unsaved changes") : `stored as task ${this.meta.id}`;
     this.dirtyMark.dataset.dirty = this.dirty ? "1" : "0";
-    this.root.querySelector(".tasks-view").classList.toggle("readonly", this.readonly);
+    view.classList.toggle("readonly", this.readonly);
     this.banner.hidden = !this.readonly;
     if (this.readonly) {
       clear(this.banner,
