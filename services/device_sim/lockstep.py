@@ -23,8 +23,9 @@ The judge (:func:`judge_knot`) decides by topology, then by what a surgeon check
 1. the thread is not broken, and its simulation stayed stable: fewer than :data:`UNSTABLE_STEPS` steps needed
    more substeps than the rope's ``max_substeps`` (:mod:`services.device_sim.suture`). A thread that ran away
    proves nothing either way, and it costs: squeezed between two instruments in collision, one ran at 38 m/s
-   and more for hundreds of steps, each of them a second. A pull that snaps the thread taut needs the cap
-   once or twice (the throw tests: one step of 2 ms at 524 substeps' worth); the run stops at the 25th;
+   and more for hundreds of steps, each of them 0.5-2.8 s. A legitimate pull comes close: the throw pulled down
+   onto its stitch has 176 steps of 2 ms beyond the cap (up to 1001 substeps' worth) and still judges as it
+   should; the run stops at the 400th (decision 0029);
 2. it holds a knot or a throw. A *knot*: the whole thread closed through the tissue
    (:func:`shared.knots.closed_through_tissue`) is knotted (:func:`shared.knots.knot_invariant`: a square or
    granny knot, an overhand knot in one strand). A *throw*: the two strands of the stitch wrap a full turn about

@@ -64,8 +64,9 @@ Choices (and the numbers behind them):
   collision, which the planner's checks refuse but a perturbed world can still reach) is pushed both ways every
   substep; its particles then ran away (38 m/s after 10 steps, still rising), and the substeps that follow their
   speed made one lockstep run of 18 s take over 15 minutes. Beyond the cap crossings may go unseen, so each such
-  step is counted (:attr:`Suture.capped_steps`); the lockstep run stops at the first, and the knot judge takes
-  no knot from it. The cap sits at what physics asks at the most: a thread that breaks at 3 % strain recoils at
+  step is counted (:attr:`Suture.capped_steps`); a lockstep run stops after
+  :data:`~services.device_sim.lockstep.UNSTABLE_STEPS` of them, and the knot judge then takes no knot from it.
+  The cap sits at what physics asks at the most: a thread that breaks at 3 % strain recoils at
   about 37 m/s (the strain times the wave speed ``sqrt(EA / density)``, 1250 m/s), about 500 substeps of a 1 ms
   step; the runaway reached 1000 of a 2 ms step.
 * **Particles only against capsules.** A segment is shorter than an instrument's radius (1 mm against 2.5 mm and
