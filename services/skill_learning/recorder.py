@@ -36,6 +36,15 @@ How nothing is lost and nothing is stored twice:
   by interest, so recreating the consumer cannot drop a message; a recorder
   that stays down longer than the stream keeps messages loses the oldest,
   and says so in its log when it comes back.
+* **Idle, it reads nothing.** A message belongs to no data set unless one is
+  open, so while none is (started and not yet stored) the recorder sends no
+  pull requests, and the start of a recording moves the cursor to its
+  ``seq_start`` in the transaction that opens the data set, then recreates the
+  consumer from there. The same holds at set-up: with no data set open, the
+  cursor moves to the stream's last sequence instead of reading the backlog.
+  Reading the cell's ~3900 messages a second only to skip them took 14.5 % of
+  a core in this process and a share of nats-server's 20 % in an idle system
+  (docs/decisions/0030-an-idle-system.md).
 * A message that does not validate, or does not fit its stream's columns, is
   counted in ``rejected`` and logged; it cannot block the stream.
 
@@ -180,10 +189,19 @@ class Recorder:
                 # A fresh store: nothing before now can belong to a data set, since none was started.
                 cursor = RecorderCursor(consumer=self.consumer, seq=info.state.last_seq, updated=time.time())
                 session.add(cursor)
+            open_rows = [
+                ds
+                for ds in (await session.scalars(select(Dataset).where(Dataset.status == "recording"))).all()
+                if ds.seq_start is not None
+            ]
+            if not open_rows:
+                # nothing before now can belong to a data set: skip the backlog (module docstring)
+                info = await self.bus.js.stream_info(self.stream)
+                if info.state.last_seq > cursor.seq:
+                    cursor.seq, cursor.updated = info.state.last_seq, time.time()
             self._cursor = self._seen = cursor.seq
-            for ds in (await session.scalars(select(Dataset).where(Dataset.status == "recording"))).all():
-                if ds.seq_start is None:
-                    continue
+            for ds in open_rows:
+                assert ds.seq_start is not None  # the list's condition
                 self._open[ds.id] = _OpenDataset(ds.id, ds.name, ds.seq_start, ds.seq_end)
                 for st in (await session.scalars(select(Stream).where(Stream.dataset_id == ds.id))).all():
                     self._streams[(ds.id, st.key)] = _StreamState(
@@ -303,9 +321,10 @@ class Recorder:
             # a failed commit is recreating the consumer (see _reset_consumer)
             await asyncio.sleep(_IDLE_FETCH / 10)
             return
-        if self._owed < self.fetch_batch:
+        if self._open and self._owed < self.fetch_batch:
             # a second request waits behind the one being served, so the server never idles between batches;
-            # one consumer serves its requests in turn, so messages still arrive in stream order
+            # one consumer serves its requests in turn, so messages still arrive in stream order. With no data
+            # set open nothing is pulled: start_recording moves the cursor past what came meanwhile.
             await self._request_more()
         if not self._arrived:
             now = time.monotonic()
@@ -541,8 +560,20 @@ class Recorder:
                 )
             info = await self.bus.js.stream_info(self.stream)
             seq_start = info.state.last_seq
+            # Idle (no data set open, none still being stored): nothing up to seq_start belongs to a data set,
+            # so the cursor moves there with the new data set's row, once the commit in flight is in.
+            skip = not self._open
+            if skip:
+                await self._collect_commit(wait=True)
+                skip = not self._open and seq_start > self._cursor
             try:
                 async with self.sessions() as session, session.begin():
+                    if skip:
+                        await session.execute(
+                            update(RecorderCursor)
+                            .where(RecorderCursor.consumer == self.consumer)
+                            .values(seq=seq_start, updated=time.time())
+                        )
                     row = Dataset(
                         name=request.name,
                         program=request.program,
@@ -560,6 +591,10 @@ class Recorder:
                 raise StateConflict(
                     f"A data set named {request.name!r} exists already", field="name", value=request.name
                 ) from exc
+            if skip:
+                self._cursor = seq_start
+                self._pending, self._first_pending = 0, None
+                await self._reset_consumer()
             self._open[dataset_id] = _OpenDataset(dataset_id, request.name, seq_start, None)
             log.info("recording %r (data set %d) from stream sequence %d", request.name, dataset_id, seq_start + 1)
         return self.status()

@@ -122,7 +122,9 @@ def _page(
                 if "#/cell" in pg.url:
                     # the cell view asks the simulated world for its thread five times a second, so its network
                     # is never idle: its first drawn frame says it is there
-                    shot.wait_for_function("() => window.__aramisCell && window.__aramisCell.stats.frames > 0")
+                    shot.wait_for_function(
+                        "() => window.__aramisCell && window.__aramisCell.stats.frames > 0", timeout=90_000
+                    )
                 else:
                     shot.wait_for_load_state("networkidle")
             try:

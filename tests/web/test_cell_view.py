@@ -36,6 +36,11 @@ ARM = "arm1"
 AIM_FPS = 30.0
 #: Random joint vectors per arm for the kinematics comparison.
 SAMPLES = 8
+#: How long the view may take to draw its first frames (ms). The system at rest keeps ~1.7 of this machine's two
+#: cores busy (the control process and the simulated cell at real-time priority among them), so the page gets
+#: what is left: with two busy loops beside it the first frame came 16 s after the page opened (its ~40 modules
+#: at ~1 s each from a starved frontend) and the third at 22 s, past the 20 s of an action.
+FIRST_FRAMES_MS = 90_000
 
 
 def rest(system: System, method: str, path: str, body: Any = None) -> httpx.Response:
@@ -75,7 +80,7 @@ def at_rest(system: System) -> dict[str, Any]:
 
 def open_cell(page: Any) -> None:
     page.goto(f"/#/cell?arm={ARM}")
-    page.wait_for_function("() => window.__aramisCell && window.__aramisCell.stats.frames > 2")
+    page.wait_for_function("() => window.__aramisCell && window.__aramisCell.stats.frames > 2", timeout=FIRST_FRAMES_MS)
     expect(page.locator(f'.arm-panel[data-arm="{ARM}"]')).to_be_visible()
 
 

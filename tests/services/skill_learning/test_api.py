@@ -192,6 +192,39 @@ async def test_the_gateway_starts_and_stops_recording_over_nats(service: Service
     assert not nothing.ok and "No recording" in (nothing.error or "")
 
 
+async def test_an_idle_recorder_reads_nothing_and_the_next_recording_gets_exactly_its_samples(
+    service: Service,
+) -> None:
+    bus, c = service.bus, service.client
+    recorder: Recorder = service.app.state.recorder
+    durable = service.settings.skill_learning_consumer
+
+    async def delivered() -> int:
+        info = await bus.js.consumer_info(topics.RECORDING_STREAM, durable)
+        return int(info.delivered.stream_seq or 0) if info.delivered is not None else 0
+
+    # The cell publishes while nothing records: the stream keeps it, the recorder is not sent any of it.
+    cell = feed.CellFeed(arms=("arm1", "arm2"), masters=("right",))
+    idle = list(feed.cell_messages(0.3, feed=cell))
+    first = (await bus.js.stream_info(topics.RECORDING_STREAM)).state.last_seq
+    await feed.publish(bus, idle)
+    await _stream_holds(service, first + len(idle))
+    received = recorder.stats.received
+    for _ in range(3):  # three of the recorder's idle rounds (0.1 s each) go by
+        await asyncio.sleep(0.15)
+        assert await delivered() <= first, "the idle recorder was sent messages no data set takes"
+    assert recorder.stats.received == received
+    # A recording after the idle traffic holds its own samples, none of the idle ones, none twice.
+    dataset_id, messages = await _record(service, "after idle", 0.2)
+    body = (await c.get(f"/api/datasets/{dataset_id}")).json()
+    expected: Counter[str] = Counter()
+    for m in messages:
+        expected[m.stream] += len(m.stamps)
+    assert body["status"] == "complete" and {s["key"]: s["count"] for s in body["streams"]} == dict(expected)
+    assert await delivered() > first + len(idle), "the recording's samples were read from the stream"
+    assert recorder.stats.duplicates == 0
+
+
 async def test_failed_commits_acknowledge_nothing_and_are_read_again_exactly_once(service: Service) -> None:
     c = service.client
     recorder = service.app.state.recorder
