@@ -190,7 +190,7 @@ class Recorder:
                 cursor = RecorderCursor(consumer=self.consumer, seq=info.state.last_seq, updated=time.time())
                 session.add(cursor)
             open_rows = [
-                ds
+                (ds, ds.seq_start)
                 for ds in (await session.scalars(select(Dataset).where(Dataset.status == "recording"))).all()
                 if ds.seq_start is not None
             ]
@@ -200,9 +200,8 @@ class Recorder:
                 if info.state.last_seq > cursor.seq:
                     cursor.seq, cursor.updated = info.state.last_seq, time.time()
             self._cursor = self._seen = cursor.seq
-            for ds in open_rows:
-                assert ds.seq_start is not None  # the list's condition
-                self._open[ds.id] = _OpenDataset(ds.id, ds.name, ds.seq_start, ds.seq_end)
+            for ds, seq_start in open_rows:
+                self._open[ds.id] = _OpenDataset(ds.id, ds.name, seq_start, ds.seq_end)
                 for st in (await session.scalars(select(Stream).where(Stream.dataset_id == ds.id))).all():
                     self._streams[(ds.id, st.key)] = _StreamState(
                         ds.id,

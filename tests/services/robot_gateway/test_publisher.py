@@ -62,13 +62,13 @@ def _random_sample(kind: str, rng: np.random.Generator) -> tuple[object, ...]:
         Ts = []
         for _ in range(2):
             axis = rng.normal(size=3)
-            R = transform_from(rot_z(rng.uniform(-np.pi, np.pi)), rng.normal(size=3))
-            # a general rotation: z, then about a random axis by Rodrigues
+            T = transform_from(rot_z(rng.uniform(-np.pi, np.pi)), rng.normal(size=3))
+            # a general rotation: about z, then about a random axis (Rodrigues)
             a = axis / np.linalg.norm(axis)
             K = np.array([[0, -a[2], a[1]], [a[2], 0, -a[0]], [-a[1], a[0], 0]])
             th = rng.uniform(-np.pi, np.pi)
-            R[:3, :3] = (np.eye(3) + np.sin(th) * K + (1 - np.cos(th)) * K @ K) @ R[:3, :3]
-            Ts.append(R)
+            T[:3, :3] = (np.eye(3) + np.sin(th) * K + (1 - np.cos(th)) * K @ K) @ T[:3, :3]
+            Ts.append(T)
         return (arm, stamp, Ts[0], Ts[1])
     m = int(rng.integers(1, 6))
     return (arm, stamp + np.arange(m) * 8e-4, rng.normal(size=(m, 3)))
