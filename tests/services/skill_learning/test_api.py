@@ -22,6 +22,7 @@ from shared import topics
 from shared.bus import Bus, EmbeddedNats
 from shared.schemas.health import ServiceHealth
 from shared.schemas.samples import RecordingStart, RecordingStatus, RecordingStop
+from shared.store.models import RecorderCursor
 from tests.services.skill_learning.conftest import Service
 
 DEADLINE = 20.0
@@ -223,6 +224,32 @@ async def test_an_idle_recorder_reads_nothing_and_the_next_recording_gets_exactl
     assert body["status"] == "complete" and {s["key"]: s["count"] for s in body["streams"]} == dict(expected)
     assert await delivered() > first + len(idle), "the recording's samples were read from the stream"
     assert recorder.stats.duplicates == 0
+
+
+async def test_a_recorder_set_up_with_no_data_set_open_starts_past_the_backlog(service: Service) -> None:
+    """Set-up moves a stored cursor that lags the stream to its end when no data set is open (nothing read)."""
+    bus = service.bus
+    sessions = service.app.state.sessions
+    other = "skill_learning_recorder_restarted"
+    async with sessions() as session, session.begin():
+        session.add(RecorderCursor(consumer=other, seq=0, updated=time.time()))
+    backlog = list(feed.cell_messages(0.2, feed=feed.CellFeed(arms=("arm1",), masters=())))
+    first = (await bus.js.stream_info(topics.RECORDING_STREAM)).state.last_seq
+    await feed.publish(bus, backlog)
+    await _stream_holds(service, first + len(backlog))
+    last = (await bus.js.stream_info(topics.RECORDING_STREAM)).state.last_seq
+    recorder = Recorder(bus, sessions, consumer=other)
+    try:
+        await recorder.setup()
+        async with sessions() as session:
+            cursor = await session.get(RecorderCursor, other)
+        assert cursor is not None and cursor.seq >= last > 0
+        info = await bus.js.consumer_info(topics.RECORDING_STREAM, other)
+        assert info.config.opt_start_seq == cursor.seq + 1  # the backlog is not delivered
+    finally:
+        await recorder.close()
+        with contextlib.suppress(nats.js.errors.NotFoundError):
+            await bus.js.delete_consumer(topics.RECORDING_STREAM, other)
 
 
 async def test_failed_commits_acknowledge_nothing_and_are_read_again_exactly_once(service: Service) -> None:
