@@ -38,10 +38,15 @@ from shared.schemas.state import ArmState, CommandRejection
 CP_DECIMATION = 2
 
 
+def pose_children(arm: str) -> tuple[str, str]:
+    """The child frames of ``arm``'s tip and flange poses, as the bus and the REST state name them."""
+    return f"{arm}/tip", f"{arm}/flange"
+
+
 def arm_poses(arm: str, T_0_V: FloatArray, T_0_F: FloatArray) -> tuple[Pose, Pose]:
-    """The tip and flange poses of ``arm`` in the basis frame, as the bus and the REST state name them."""
-    tip = Pose.from_matrix(T_0_V, frame="0", child=f"{arm}/tip")
-    return tip, Pose.from_matrix(T_0_F, frame="0", child=f"{arm}/flange")
+    """The tip and flange poses of ``arm`` in the basis frame (frame ``0``, children :func:`pose_children`)."""
+    tip, flange = pose_children(arm)
+    return Pose.from_matrix(T_0_V, frame="0", child=tip), Pose.from_matrix(T_0_F, frame="0", child=flange)
 
 
 class CellLink(Protocol):

@@ -40,7 +40,7 @@ import nats.errors
 from pydantic import BaseModel, ValidationError
 from pydantic_core import to_json
 
-from services.robot_gateway.outputs import arm_poses
+from services.robot_gateway.outputs import arm_poses, pose_children
 from shared import topics
 from shared.bus import Bus
 from shared.errors import AramisError
@@ -147,12 +147,13 @@ def _fast_pose(arm: str, stamp: float, T_0_V: FloatArray, T_0_F: FloatArray) -> 
         return None
     tp, tq = pose_from_transform(T_0_V, "T")
     fp, fq = pose_from_transform(T_0_F, "T")
+    tip, flange = pose_children(arm)
     return to_json(
         {
             "arm": arm,
             "stamp": stamp,
-            "tip": {"frame": "0", "child": f"{arm}/tip", "position": tp, "orientation": tq},
-            "flange": {"frame": "0", "child": f"{arm}/flange", "position": fp, "orientation": fq},
+            "tip": {"frame": "0", "child": tip, "position": tp, "orientation": tq},
+            "flange": {"frame": "0", "child": flange, "position": fp, "orientation": fq},
         }
     )
 
